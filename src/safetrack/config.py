@@ -1,0 +1,254 @@
+"""Configuration schemas and loading: the one place where user input is validated.
+
+Every block of a scenario file (DESIGN section 3) and of a ``safetrack plan`` problem file
+(DESIGN section 4) is a frozen pydantic model here. Validation is strict: unknown keys,
+wrong types (a string where a number belongs, a float where an integer belongs), NaN or
+infinity, non-positive standard deviations and covariances that are not symmetric
+positive definite are rejected with a message that names the field.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from safetrack.errors import InputError
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegativeFloat = Annotated[float, Field(ge=0)]
+
+SensorName = Literal["relative", "range_bearing", "range_only", "bearing_only"]
+
+
+class Strict(BaseModel):
+    """Base of every schema: no unknown keys, no type coercion, no NaN or infinity."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+
+# ---------------------------------------------------------------------------------------
+# model: motion and sensors (DESIGN 2.1-2.3)
+
+
+class RelativeNoise(Strict):
+    """Robot-to-robot "linear sensor" noise: R = (std0^2 + alpha d^2) I2."""
+
+    std0: PositiveFloat = 0.3  # m
+    alpha: NonNegativeFloat = 0.01  # m^2 of variance per m^2 of squared distance
+
+
+class RangeBearingNoise(Strict):
+    """Range-bearing noise: R = diag(range_std0^2 + range_alpha d^2,
+    bearing_std0^2 + bearing_alpha d^2)."""
+
+    range_std0: PositiveFloat = 0.3  # m
+    range_alpha: NonNegativeFloat = 0.01  # 1 (variance m^2 per m^2)
+    bearing_std0: PositiveFloat = 0.05  # rad
+    bearing_alpha: NonNegativeFloat = 0.0  # rad^2 per m^2
+
+
+class ModelConfig(Strict):
+    """Motion and sensor models shared by the world, the estimator and the planners."""
+
+    robot_process_std: PositiveFloat = 0.1  # m per step (q_r)
+    target_process_std: PositiveFloat = 0.5  # m per step (q_t); acceleration intensity for CV
+    target_model: Literal["random_walk", "constant_velocity"] = "random_walk"
+    gps_std: PositiveFloat = 1.0  # m
+    relative: RelativeNoise = RelativeNoise()
+    range_bearing: RangeBearingNoise = RangeBearingNoise()
+    softening: NonNegativeFloat = 0.5  # m, s of d_s = sqrt(d^2 + s^2)
+    robot_sensor: SensorName = "relative"  # how robots observe robots
+    target_sensor: SensorName = "range_bearing"  # how robots observe targets
+    sensing_range: PositiveFloat | None = None  # m; None = every pair is measured
+    gps_denied: list[Annotated[int, Field(ge=0)]] = []  # robots without GPS
+    estimator: Literal["decoupled", "joint"] = "decoupled"
+    # Iterated EKF: re-linearise this many times at the running posterior mean (1 = EKF).
+    ekf_iterations: Annotated[int, Field(ge=1, le=100)] = 20
+
+
+# ---------------------------------------------------------------------------------------
+# planner (DESIGN 2.5-2.6)
+
+
+class CandidatesConfig(Strict):
+    """Each robot's discrete input set: zero first, then rings of `headings` inputs."""
+
+    headings: Annotated[int, Field(ge=1)] = 8
+    include_zero: bool = True
+    magnitude: PositiveFloat | None = None  # m per step; the scenario's u_max when omitted
+    magnitudes: list[PositiveFloat] = []  # extra rings after the first, in this order
+
+
+class WeightsConfig(Strict):
+    robots: NonNegativeFloat = 1.0  # w_R
+    targets: NonNegativeFloat = 1.0  # w_T
+
+
+class PlannerConfig(Strict):
+    kind: str = "greedy"
+    candidates: CandidatesConfig = CandidatesConfig()
+    weights: WeightsConfig = WeightsConfig()
+    # The largest joint search `exhaustive` accepts (|U|^N objective evaluations).
+    max_evaluations: Annotated[int, Field(ge=1)] = 1_000_000
+
+    @field_validator("kind")
+    @classmethod
+    def _known_planner(cls, kind: str) -> str:
+        from safetrack.planning import planner_names
+
+        if kind not in planner_names():
+            raise ValueError(f"unknown planner {kind!r}; known: {', '.join(planner_names())}")
+        return kind
+
+
+# ---------------------------------------------------------------------------------------
+# matrices
+
+
+def as_matrix(value: Any, shape: tuple[int, ...], what: str = "value") -> np.ndarray:
+    """``value`` as a float array of ``shape``; raises ValueError naming the shape."""
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a numeric array of shape {shape}") from None
+    if array.shape != shape:
+        raise ValueError(f"{what} must have shape {shape}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{what} must be finite")
+    return array
+
+
+def check_spd(matrix: np.ndarray, what: str = "covariance") -> np.ndarray:
+    """Raise ValueError unless ``matrix`` (..., n, n) is symmetric positive definite."""
+    scale = max(1.0, float(np.max(np.abs(matrix))))
+    if not np.allclose(matrix, np.swapaxes(matrix, -1, -2), rtol=0, atol=1e-9 * scale):
+        raise ValueError(f"{what} must be symmetric")
+    try:
+        np.linalg.cholesky(matrix)
+    except np.linalg.LinAlgError:
+        raise ValueError(f"{what} must be positive definite") from None
+    return matrix
+
+
+def covariance_from(value: float | list, n: int, what: str = "covariance") -> np.ndarray:
+    """A scalar s -> s I_n; a 2x2 matrix -> repeated on the diagonal; an n x n matrix as is."""
+    if isinstance(value, int | float):
+        if value <= 0:
+            raise ValueError(f"{what} must be positive")
+        return float(value) * np.eye(n)
+    array = np.asarray(value, dtype=float)
+    if array.shape == (2, 2) and n % 2 == 0:
+        array = np.kron(np.eye(n // 2), array)
+    return check_spd(as_matrix(array, (n, n), what), what)
+
+
+# ---------------------------------------------------------------------------------------
+# `safetrack plan` problem file (DESIGN section 4)
+
+
+class RobotSnapshot(Strict):
+    mean: list[list[float]]  # (N, 2) m
+    cov: list[list[float]]  # (2N, 2N) m^2
+
+    @field_validator("mean")
+    @classmethod
+    def _mean(cls, mean: list[list[float]]) -> list[list[float]]:
+        if not mean or any(len(row) != 2 for row in mean):
+            raise ValueError("must be a non-empty list of [x, y] positions")
+        return mean
+
+    @field_validator("cov")
+    @classmethod
+    def _cov(cls, cov: list[list[float]], info: Any) -> list[list[float]]:
+        if "mean" in info.data:
+            n = 2 * len(info.data["mean"])
+            check_spd(as_matrix(cov, (n, n), f"a {n} x {n} matrix"))
+        return cov
+
+
+class TargetSnapshot(Strict):
+    mean: list[list[float]]  # (M, d) m (and m/step), d = 2, or 4 with constant_velocity
+    cov: list[list[list[float]]]  # (M, d, d)
+
+    @field_validator("mean")
+    @classmethod
+    def _mean(cls, mean: list[list[float]]) -> list[list[float]]:
+        if not mean or len({len(row) for row in mean}) != 1 or len(mean[0]) not in (2, 4):
+            raise ValueError("must be a non-empty list of [x, y] (or [x, y, vx, vy]) states")
+        return mean
+
+    @field_validator("cov")
+    @classmethod
+    def _cov(cls, cov: list[list[list[float]]], info: Any) -> list[list[list[float]]]:
+        if "mean" in info.data:
+            m, d = len(info.data["mean"]), len(info.data["mean"][0])
+            check_spd(as_matrix(cov, (m, d, d), f"a list of {m} {d} x {d} matrices"))
+        return cov
+
+
+class ProblemFile(Strict):
+    """One planning decision from a snapshot of the belief."""
+
+    robots: RobotSnapshot
+    targets: TargetSnapshot
+    model: ModelConfig = ModelConfig()
+    planner: PlannerConfig
+    seed: Annotated[int, Field(ge=0)] = 0
+    dt: PositiveFloat = 1.0  # s; only the constant-velocity target model uses it
+
+
+# ---------------------------------------------------------------------------------------
+# loading and error messages
+
+
+def describe_validation_error(error: ValidationError) -> str:
+    """One line: the first error's field path and message (and how many more there are)."""
+    errors = error.errors()
+    first = errors[0]
+    where = ".".join(str(part) for part in first["loc"]) or "(top level)"
+    message = first["msg"].removeprefix("Value error, ")
+    if first["type"] == "extra_forbidden":
+        message = "unknown key"
+    elif first["type"] == "missing":
+        message = "missing required key"
+    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    return f"{where}: {message}{more}"
+
+
+def validate(schema: type[Strict], data: Any, source: str) -> Any:
+    """``schema`` validated from plain data; InputError with a one-line message on failure."""
+    try:
+        return schema.model_validate(data)
+    except ValidationError as error:
+        raise InputError(f"{source}: {describe_validation_error(error)}") from None
+
+
+def read_json(path: str | Path) -> Any:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except OSError as error:
+        raise InputError(f"{path}: cannot read ({error.strerror})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as error:
+        raise InputError(f"{path}: not valid JSON (line {error.lineno}: {error.msg})") from None
+
+
+def load_problem(source: str | Path | dict) -> Any:
+    """A :class:`~safetrack.planning.PlanningProblem` from a problem file or its dict."""
+    from safetrack.planning import PlanningProblem
+
+    name = "problem" if isinstance(source, dict) else str(source)
+    data = source if isinstance(source, dict) else read_json(source)
+    problem_file = validate(ProblemFile, data, name)
+    try:
+        return PlanningProblem.from_file(problem_file)
+    except ValueError as error:
+        raise InputError(f"{name}: {error}") from None

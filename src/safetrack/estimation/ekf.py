@@ -1,0 +1,247 @@
+r"""The paper's decoupled EKF (its sections IV-C and IV-D; DESIGN 2.3).
+
+Two filters share one step:
+
+- **Robots**: state :math:`(p_1, \dots, p_N)` with a full :math:`2N \times 2N` covariance,
+  updated with every GPS fix and every ordered pair's robot-robot measurement.
+- **Targets**: each target on its own (the targets stay mutually independent), updated
+  with every robot's measurement of it, linearised at the robots' *posterior* means of the
+  same step and treating those positions as known (the paper drops the robot-error term
+  of its eq. 23).
+
+Every update is in Joseph form, :math:`P^+ = (I - KH) P (I - KH)^T + K R K^T`, which stays
+symmetric positive semi-definite under rounding where the short form :math:`(I - KH) P`
+does not. The nonlinear updates are *iterated* (Gauss-Newton on the MAP estimate): the
+measurement is re-linearised at the running posterior mean,
+
+.. math:: x_{k+1} = \bar x + K_k \big(z - h(x_k) - H_k (\bar x - x_k)\big),
+
+each Gauss-Newton step damped so that the MAP cost does not grow, so that a first update
+from a very poor prior (P_T0 = 1000 I) does not diverge; one iteration is the ordinary EKF.
+
+The measurements of one robot-team update are mutually independent, so they are processed
+in groups (one group per observing robot) one after another. With a fixed linearisation
+point this equals the batch update exactly, at O(N) small solves instead of one of size
+2N^2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from safetrack.estimation.belief import Belief
+from safetrack.models import SystemModel
+from safetrack.models.measurements import Measurements
+
+# An iterated update stops early once the iterate moves less than this (m).
+_ITERATION_TOLERANCE = 1e-8
+# A step shorter than this many posterior standard deviations (Mahalanobis) is taken in
+# full: the linearisation holds there, and near the optimum the softened Jacobian's
+# Gauss-Newton direction is slightly inexact, so a cost test would only make it creep.
+_TRUSTED_STEP = 1.0
+# The damping tries alpha = 1, 1/2, ..., 2^-_HALVINGS (then falls back to the full step).
+_HALVINGS = 10
+
+
+def symmetrize(P: np.ndarray) -> np.ndarray:
+    return 0.5 * (P + np.swapaxes(P, -1, -2))
+
+
+def joseph_update(
+    x: np.ndarray, P: np.ndarray, innovation: np.ndarray, H: np.ndarray, R_var: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Kalman update in Joseph form, batched over a leading dimension B.
+
+    x: (B, n), P: (B, n, n), innovation: (B, m), H: (B, m, n), R_var: (B, m) the diagonal
+    of R. A row with H = 0 and innovation = 0 contributes nothing (its gain is zero), which
+    is how absent measurements are masked.
+    """
+    HP = H @ P  # (B, m, n)
+    S = HP @ np.swapaxes(H, -1, -2)
+    S[..., np.arange(S.shape[-1]), np.arange(S.shape[-1])] += R_var
+    K = np.swapaxes(np.linalg.solve(S, HP), -1, -2)  # (B, n, m); S symmetric
+    x_new = x + np.einsum("bnm,bm->bn", K, innovation)
+    IKH = np.eye(P.shape[-1]) - K @ H
+    P_new = IKH @ P @ np.swapaxes(IKH, -1, -2) + (K * R_var[:, None, :]) @ np.swapaxes(K, -1, -2)
+    return x_new, symmetrize(P_new)
+
+
+def predict(belief: Belief, u: np.ndarray, model: SystemModel) -> Belief:
+    """Prior of the next step: robots move by u (N, 2), targets by their motion model."""
+    n = belief.n_robots
+    target_mean, target_cov = model.target_motion.predict(belief.target_mean, belief.target_cov)
+    return Belief(
+        robot_mean=belief.robot_mean + u,
+        robot_cov=belief.robot_cov + model.robot_process_var * np.eye(2 * n),
+        target_mean=target_mean,
+        target_cov=symmetrize(target_cov),
+    )
+
+
+def iterated_update(
+    prior_x: np.ndarray,
+    prior_P: np.ndarray,
+    measure: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
+    residual: Callable[[np.ndarray], np.ndarray],
+    iterations: int,
+    linear_update: Callable = joseph_update,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Iterated, damped Kalman update, batched over a leading dimension B.
+
+    prior_x: (B, n), prior_P: (B, n, n). ``measure(x)`` returns, linearised at x, the
+    residual z - h(x) (B, m) (angles wrapped), the Jacobian H (B, m, n) and the noise
+    variances (B, m); masked rows are zero in H and r. ``residual(x)`` returns only the
+    first. With ``iterations`` = 1 this is the EKF. With more, each Gauss-Newton step is
+    damped (see :func:`_damped`), which keeps a first update from a very poor prior from
+    overshooting; the iteration stops early once converged. ``linear_update`` is the
+    Joseph-form update to apply (grouped for the robot team).
+    """
+    x_lin = prior_x
+    prior_information = np.linalg.inv(prior_P) if iterations > 1 else None
+    for _ in range(iterations):
+        r, H, var = measure(x_lin)
+        innovation = r - np.einsum("bmn,bn->bm", H, prior_x - x_lin)
+        x, P = linear_update(prior_x, prior_P, innovation, H, var)
+        if prior_information is None:
+            return x, P
+        x = _damped(x_lin, x - x_lin, P, prior_x, prior_information, residual, var)
+        converged = np.max(np.abs(x - x_lin)) < _ITERATION_TOLERANCE
+        x_lin = x
+        if converged:
+            break
+    return x_lin, P
+
+
+def _damped(x0, step, P, prior_x, prior_information, residual, var):
+    """x0 + alpha * step per batch row: the full step if it is short (within
+    ``_TRUSTED_STEP`` posterior standard deviations) or does not increase the MAP cost
+    (variances held at the linearisation point), else the first of alpha = 1/2, 1/4, ...
+    that lowers it. Where none does, the step is not a descent direction of the exact
+    cost (the softened Jacobian's Gauss-Newton fixed point differs from the exact MAP
+    point by O(s^2 / d^2)) and the full step is kept."""
+
+    def cost(x):
+        e = x - prior_x
+        r = residual(x)
+        return np.einsum("bi,bij,bj->b", e, prior_information, e) + np.sum(r * r / var, -1)
+
+    alpha = np.ones(x0.shape[0])
+    mahalanobis2 = np.einsum("bi,bi->b", step, np.linalg.solve(P, step[..., None])[..., 0])
+    if np.all(mahalanobis2 <= _TRUSTED_STEP**2):
+        return x0 + step
+    c0 = cost(x0)
+    worse = (cost(x0 + step) > c0) & (mahalanobis2 > _TRUSTED_STEP**2)
+    if worse.any():
+        trial = np.where(worse, 0.5, 1.0)
+        found = ~worse
+        for _ in range(_HALVINGS):
+            better = ~found & (cost(x0 + trial[:, None] * step) <= c0)
+            alpha = np.where(better, trial, alpha)
+            found |= better
+            if found.all():
+                break
+            trial = np.where(found, trial, 0.5 * trial)
+    return x0 + alpha[:, None] * step
+
+
+def update_robots(
+    mean: np.ndarray, cov: np.ndarray, z: Measurements, model: SystemModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """Robot-team update from GPS and robot-robot measurements.
+
+    mean: (N, 2), cov: (2N, 2N) prior; returns the posterior in the same shapes. Rows are
+    grouped by observing robot i: its GPS fix, then its measurement of every robot j.
+    """
+    n = mean.shape[0]
+    sensor = model.robot_sensor
+    m = sensor.dim
+    group = 2 + n * m
+    gps_valid = z.gps_valid.astype(float)[:, None]
+    valid = z.robots_valid[..., None]  # (N, N, 1)
+    idx = np.arange(n)
+
+    def measure(x):
+        positions = x[0].reshape(n, 2)
+        delta = positions[None, :, :] - positions[:, None, :]  # (N, N, 2): j - i
+        J = sensor.jacobian(delta) * valid[..., None]  # (N, N, m, 2)
+        H = np.zeros((n, group, n, 2))
+        H[idx, 0:2, idx, :] = np.eye(2) * gps_valid[:, :, None]
+        H_rel = H[:, 2:].reshape(n, n, m, n, 2)  # a view: [i, j] is robot i's view of j
+        H_rel[idx[:, None], idx[None, :], :, idx[None, :], :] = J
+        H_rel[idx, :, :, idx, :] -= J
+        var_rel = np.where(valid, sensor.noise_variances(delta), 1.0)
+        var = np.concatenate([np.full((n, 2), model.gps_var), var_rel.reshape(n, -1)], axis=1)
+        return residual(x), H.reshape(1, n * group, 2 * n), var.reshape(1, -1)
+
+    def residual(x):
+        positions = x[0].reshape(n, 2)
+        delta = positions[None, :, :] - positions[:, None, :]
+        r_gps = (z.gps - positions) * gps_valid
+        r_rel = np.where(valid, sensor.residual(z.robots, sensor.h(delta)), 0.0)
+        return np.concatenate([r_gps, r_rel.reshape(n, -1)], axis=1).reshape(1, -1)
+
+    def grouped_update(x, P, innovation, H, var):
+        # Independent groups one after another; each group's innovation is moved from the
+        # prior to the running mean, which makes the sequence equal the batch update.
+        x_run, P_run = x, P
+        for i in range(n):
+            rows = slice(i * group, (i + 1) * group)
+            shifted = innovation[:, rows] - np.einsum("bmn,bn->bm", H[:, rows], x_run - x)
+            x_run, P_run = joseph_update(x_run, P_run, shifted, H[:, rows], var[:, rows])
+        return x_run, P_run
+
+    iterations = 1 if sensor.linear else model.ekf_iterations
+    x, P = iterated_update(
+        mean.reshape(1, -1), cov[None], measure, residual, iterations, grouped_update
+    )
+    return x[0].reshape(n, 2), P[0]
+
+
+def update_targets(
+    mean: np.ndarray,
+    cov: np.ndarray,
+    robot_positions: np.ndarray,
+    z: Measurements,
+    model: SystemModel,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every target's update from every robot's measurement of it, batched over targets.
+
+    mean: (M, d), cov: (M, d, d) prior; robot_positions: (N, 2), taken as known.
+    """
+    n_targets, d = mean.shape
+    sensor = model.target_sensor
+    valid = z.targets_valid.T[..., None]  # (M, N, 1)
+    z_t = np.swapaxes(z.targets, 0, 1)  # (M, N, m)
+
+    def measure(x):
+        delta = x[:, None, :2] - robot_positions[None, :, :]  # (M, N, 2)
+        H = np.zeros(delta.shape[:2] + (sensor.dim, d))
+        H[..., :2] = sensor.jacobian(delta) * valid[..., None]
+        var = np.where(valid, sensor.noise_variances(delta), 1.0)
+        return residual(x), H.reshape(n_targets, -1, d), var.reshape(n_targets, -1)
+
+    def residual(x):
+        delta = x[:, None, :2] - robot_positions[None, :, :]
+        return np.where(valid, sensor.residual(z_t, sensor.h(delta)), 0.0).reshape(n_targets, -1)
+
+    iterations = 1 if sensor.linear else model.ekf_iterations
+    return iterated_update(mean, cov, measure, residual, iterations)
+
+
+class DecoupledEKF:
+    """The paper's estimator: robots first, then targets at the robots' posterior means."""
+
+    def __init__(self, model: SystemModel):
+        self.model = model
+
+    def predict(self, belief: Belief, u: np.ndarray) -> Belief:
+        return predict(belief, u, self.model)
+
+    def update(self, belief: Belief, z: Measurements) -> Belief:
+        robot_mean, robot_cov = update_robots(belief.robot_mean, belief.robot_cov, z, self.model)
+        target_mean, target_cov = update_targets(
+            belief.target_mean, belief.target_cov, robot_mean, z, self.model
+        )
+        return Belief(robot_mean, robot_cov, target_mean, target_cov)

@@ -1,0 +1,203 @@
+r"""Sensor models (DESIGN 2.2).
+
+A pair sensor measures an observed body from an observer; every model here depends on the
+two positions only through :math:`\Delta = p_{observed} - p_{observer}`, so the Jacobian
+with respect to the observer is the negative of the one with respect to the observed body.
+All noise covariances are diagonal; they are given as variances ``(..., dim)`` evaluated at
+the distance :math:`d = |\Delta|`.
+
+Where a distance would stand in a Jacobian's denominator, the softened distance
+:math:`d_s = \sqrt{d^2 + s^2}` stands instead, so that the information a sensor gives
+stays finite when two bodies share a planar position.
+
+All functions broadcast over leading dimensions. :meth:`PairSensor.information` uses
+only elementwise arithmetic, so it also runs on object arrays of automatic-differentiation
+scalars (the NLP planner relies on this).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from safetrack.config import ModelConfig
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles wrapped to (-pi, pi]."""
+    wrapped = np.mod(angle + np.pi, 2.0 * np.pi) - np.pi
+    return np.where(wrapped == -np.pi, np.pi, wrapped)
+
+
+def _sym2(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
+    """The symmetric (..., 2, 2) matrix [[xx, xy], [xy, yy]]."""
+    return np.stack([np.stack([xx, xy], axis=-1), np.stack([xy, yy], axis=-1)], axis=-2)
+
+
+class PairSensor(ABC):
+    """A measurement z = h(Delta) + n, n ~ N(0, diag(noise_variances(|Delta|)))."""
+
+    name: str
+    dim: int  # measurement dimension
+    angular: tuple[bool, ...]  # which components are angles (residuals wrapped)
+    linear: bool  # h linear in Delta with distance-independent Jacobian
+    position_independent: bool = False  # information the same wherever the bodies are
+
+    @abstractmethod
+    def h(self, delta: np.ndarray) -> np.ndarray:
+        """Predicted measurement (..., dim) for Delta (..., 2)."""
+
+    @abstractmethod
+    def jacobian(self, delta: np.ndarray) -> np.ndarray:
+        """dh/dp_observed (..., dim, 2); dh/dp_observer is its negative."""
+
+    @abstractmethod
+    def noise_variances(self, delta: np.ndarray) -> np.ndarray:
+        """Diagonal of R (..., dim) at the distance |Delta|."""
+
+    @abstractmethod
+    def information(self, delta: np.ndarray) -> np.ndarray:
+        """H^T R^-1 H (..., 2, 2): the information one measurement gives on p_observed."""
+
+    def residual(self, z: np.ndarray, z_predicted: np.ndarray) -> np.ndarray:
+        """z - z_predicted with angular components wrapped to (-pi, pi]."""
+        r = z - z_predicted
+        if any(self.angular):
+            mask = np.array(self.angular)
+            r = np.where(mask, wrap_angle(r), r)
+        return r
+
+
+@dataclass(frozen=True)
+class Relative(PairSensor):
+    r"""The paper's "linear sensor": :math:`h = \Delta`, :math:`H = I_2`,
+    :math:`R = (\sigma_0^2 + \alpha d^2) I_2`."""
+
+    std0: float
+    alpha: float
+    name = "relative"
+    dim = 2
+    angular = (False, False)
+    linear = True
+
+    def h(self, delta):
+        return np.asarray(delta, dtype=float).copy()
+
+    def jacobian(self, delta):
+        delta = np.asarray(delta)
+        return np.broadcast_to(np.eye(2), delta.shape[:-1] + (2, 2)).copy()
+
+    def _variance(self, delta):
+        return self.std0**2 + self.alpha * (delta[..., 0] ** 2 + delta[..., 1] ** 2)
+
+    def noise_variances(self, delta):
+        v = self._variance(np.asarray(delta))
+        return np.stack([v, v], axis=-1)
+
+    def information(self, delta):
+        c = 1.0 / self._variance(delta)
+        return _sym2(c, 0.0 * c, c)
+
+    @property
+    def position_independent(self) -> bool:
+        return self.alpha == 0.0
+
+
+@dataclass(frozen=True)
+class RangeBearing(PairSensor):
+    r"""Range and bearing: :math:`h = (d, \operatorname{atan2}(\Delta_y, \Delta_x))`,
+    :math:`H = [\Delta^T / d_s;\ (-\Delta_y, \Delta_x) / d_s^2]`,
+    :math:`R = \operatorname{diag}(\sigma_{r0}^2 + \alpha_r d^2,\ \sigma_{b0}^2 + \alpha_b d^2)`.
+
+    ``use_range`` / ``use_bearing`` select the range-only and bearing-only variants.
+    """
+
+    range_std0: float
+    range_alpha: float
+    bearing_std0: float
+    bearing_alpha: float
+    softening: float
+    use_range: bool = True
+    use_bearing: bool = True
+    linear = False
+    position_independent = False
+
+    @property
+    def name(self) -> str:  # type: ignore[override]
+        if self.use_range and self.use_bearing:
+            return "range_bearing"
+        return "range_only" if self.use_range else "bearing_only"
+
+    @property
+    def dim(self) -> int:  # type: ignore[override]
+        return int(self.use_range) + int(self.use_bearing)
+
+    @property
+    def angular(self) -> tuple[bool, ...]:  # type: ignore[override]
+        return (False,) * self.use_range + (True,) * self.use_bearing
+
+    def h(self, delta):
+        delta = np.asarray(delta, dtype=float)
+        parts = []
+        if self.use_range:
+            parts.append(np.hypot(delta[..., 0], delta[..., 1]))
+        if self.use_bearing:
+            parts.append(np.arctan2(delta[..., 1], delta[..., 0]))
+        return np.stack(parts, axis=-1)
+
+    def jacobian(self, delta):
+        delta = np.asarray(delta, dtype=float)
+        dx, dy = delta[..., 0], delta[..., 1]
+        ds2 = dx**2 + dy**2 + self.softening**2
+        rows = []
+        if self.use_range:
+            ds = np.sqrt(ds2)
+            rows.append(np.stack([dx / ds, dy / ds], axis=-1))
+        if self.use_bearing:
+            rows.append(np.stack([-dy / ds2, dx / ds2], axis=-1))
+        return np.stack(rows, axis=-2)
+
+    def _variances(self, d2):
+        return (
+            self.range_std0**2 + self.range_alpha * d2,
+            self.bearing_std0**2 + self.bearing_alpha * d2,
+        )
+
+    def noise_variances(self, delta):
+        delta = np.asarray(delta, dtype=float)
+        var_range, var_bearing = self._variances(delta[..., 0] ** 2 + delta[..., 1] ** 2)
+        parts = [var_range] * self.use_range + [var_bearing] * self.use_bearing
+        return np.stack(parts, axis=-1)
+
+    def information(self, delta):
+        # H^T R^-1 H = Delta Delta^T / (d_s^2 var_r) + Delta_perp Delta_perp^T / (d_s^4 var_b):
+        # the two rows of H are orthogonal, so no square root is needed.
+        dx, dy = delta[..., 0], delta[..., 1]
+        d2 = dx * dx + dy * dy
+        ds2 = d2 + self.softening**2
+        var_range, var_bearing = self._variances(d2)
+        c_range = 1.0 / (ds2 * var_range) if self.use_range else 0.0 * d2
+        c_bearing = 1.0 / (ds2 * ds2 * var_bearing) if self.use_bearing else 0.0 * d2
+        return _sym2(
+            dx * dx * c_range + dy * dy * c_bearing,
+            dx * dy * (c_range - c_bearing),
+            dy * dy * c_range + dx * dx * c_bearing,
+        )
+
+
+def make_pair_sensor(name: str, model: ModelConfig) -> PairSensor:
+    """The pair sensor called ``name``, its noise parameters taken from ``model``."""
+    if name == "relative":
+        return Relative(model.relative.std0, model.relative.alpha)
+    rb = model.range_bearing
+    return RangeBearing(
+        rb.range_std0,
+        rb.range_alpha,
+        rb.bearing_std0,
+        rb.bearing_alpha,
+        model.softening,
+        use_range=name in ("range_bearing", "range_only"),
+        use_bearing=name in ("range_bearing", "bearing_only"),
+    )

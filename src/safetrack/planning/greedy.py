@@ -1,0 +1,78 @@
+"""The paper's Algorithm 1: greedy control input selection (DESIGN 2.6)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safetrack.planning.base import Planner, PlanningProblem, PlanResult
+
+
+class GreedyPlanner(Planner):
+    """Robots choose in index order 0..N-1. While robot i chooses, robots < i sit at
+    ``xhat + chosen input``, robot i at ``xhat + candidate`` and robots > i at ``xhat``
+    (zero input); robot i keeps the first candidate with the strictly smallest f.
+
+    All of robot i's candidates are evaluated in one batched call. The targets' information
+    from the robots that do not move in round i is summed once per round and reused for
+    every candidate. ``batched=False`` evaluates the candidates one at a time through the
+    full objective instead: the same decisions, kept as the benchmark's baseline.
+    """
+
+    name = "greedy"
+
+    def __init__(self, config, batched: bool = True):
+        super().__init__(config)
+        self.batched = batched
+
+    def choose(self, problem: PlanningProblem, rng: np.random.Generator) -> PlanResult:
+        objective = problem.objective()
+        U = problem.candidates  # (C, 2)
+        xhat = problem.belief.robot_mean  # (N, 2)
+        n, c = xhat.shape[0], U.shape[0]
+        q = xhat.copy()  # the configuration of the current round
+        chosen = np.zeros_like(xhat)
+        if not self.batched:
+            return self._choose_one_at_a_time(objective, U, xhat, chosen)
+        contributions = objective.target_pair_information(q)  # (N, M, 2, 2)
+        total = contributions.sum(axis=0)  # (M, 2, 2)
+        for i in range(n):
+            others = total - contributions[i]
+            positions = xhat[i] + U  # (C, 2)
+            candidate_info = objective.target_pair_information(positions[:, None, :])[:, 0]
+            trace_targets = objective.target_traces(others + candidate_info)
+            configurations = np.broadcast_to(q, (c, n, 2)).copy()
+            configurations[:, i] = positions
+            values = objective.combine(objective.robot_traces(configurations), trace_targets)
+            best = int(np.argmin(values.total))  # first occurrence = first strict minimum
+            chosen[i] = U[best]
+            q[i] = positions[best]
+            contributions[i] = candidate_info[best]
+            total = others + contributions[i]
+        return _result(values, best, chosen, n * c)
+
+    @staticmethod
+    def _choose_one_at_a_time(objective, U, xhat, chosen) -> PlanResult:
+        q = xhat.copy()
+        for i in range(xhat.shape[0]):
+            best_value, best = np.inf, 0
+            for k in range(U.shape[0]):
+                q[i] = xhat[i] + U[k]
+                value = objective.evaluate(q[None])
+                if value.total[0] < best_value:
+                    best_value, best, best_values = value.total[0], k, value
+            chosen[i] = U[best]
+            q[i] = xhat[i] + U[best]
+        return _result(best_values, 0, chosen, xhat.shape[0] * U.shape[0])
+
+
+def _result(values, index: int, chosen: np.ndarray, evaluations: int) -> PlanResult:
+    # The last round's winner is evaluated at the final configuration: its f is the answer.
+    return PlanResult(
+        planner="greedy",
+        controls=chosen,
+        objective=float(values.total[index]),
+        trace_robots=float(values.trace_robots[index]),
+        trace_targets=float(values.trace_targets[index]),
+        evaluations=evaluations,
+        time_ms=0.0,
+    )

@@ -1,0 +1,154 @@
+r"""The planning objective f (DESIGN 2.4), batched over candidate configurations.
+
+For hypothetical robot positions :math:`q` (N x 2), the belief's predicted target means
+:math:`m_j` and covariances:
+
+1. predict: :math:`\bar P_R = P_R + q_r^2 I`, :math:`\bar P_{T_j} = A P_{T_j} A^T + Q`;
+2. robots: :math:`\Lambda_R = \bar P_R^{-1} + \sum_i E_i^T E_i / \sigma_{gps}^2
+   + \sum_{i \ne j} (E_j - E_i)^T H_{ij}^T R_{ij}^{-1} H_{ij} (E_j - E_i)`
+   (for the ``relative`` sensor, :math:`H = I` and :math:`R = (\sigma_0^2 + \alpha d^2) I`);
+3. targets: :math:`\Lambda_j = \bar P_{T_j}^{-1} + \sum_i H_{ij}^T R_{ij}^{-1} H_{ij}`,
+   H and R of the target sensor at :math:`\Delta = m_j - q_i`;
+4. :math:`f = w_R \operatorname{tr}(\Lambda_R^{-1})
+   + w_T \sum_j \operatorname{tr}(\text{position block of } \Lambda_j^{-1})`.
+
+Two identities keep it cheap. The ordered pairs (i, j) and (j, i) carry the same
+information, and their sum enters :math:`\Lambda_R` as a block Laplacian. The position
+block of :math:`\Lambda_j^{-1}` is :math:`(\bar P_{T_j,pp}^{-1} + \sum_i I_{ij})^{-1}`
+because the measurements only inform positions (a Schur complement), so every target
+costs one closed-form 2 x 2 inverse whatever its state dimension.
+
+The information form equals the Kalman covariance update of :mod:`safetrack.estimation.ekf`
+(tests check 1e-9 relative). Everything but the robot block's trace of an inverse is
+elementwise arithmetic, so the same code runs on arrays of automatic-differentiation
+scalars when the caller supplies ``trace_inverse``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from safetrack.estimation.belief import Belief
+from safetrack.models import SystemModel
+
+
+@dataclass(frozen=True)
+class ObjectiveValues:
+    """f and its two parts, each (K,) for K configurations."""
+
+    total: np.ndarray
+    trace_robots: np.ndarray
+    trace_targets: np.ndarray
+
+
+def trace_inverse_spd(Lambda: np.ndarray) -> np.ndarray:
+    """tr(Lambda^-1) of symmetric positive definite matrices (..., n, n), via Cholesky:
+    tr(Lambda^-1) = |L^-1|_F^2 for Lambda = L L^T."""
+    L = np.linalg.cholesky(Lambda)
+    eye = np.broadcast_to(np.eye(Lambda.shape[-1]), Lambda.shape)
+    L_inv = np.linalg.solve(L, eye)
+    return np.einsum("...ij,...ij->...", L_inv, L_inv)
+
+
+def trace_inverse_2x2(Lambda: np.ndarray) -> np.ndarray:
+    """tr(Lambda^-1) = tr(Lambda) / det(Lambda) for (..., 2, 2) matrices (elementwise)."""
+    a, b, c = Lambda[..., 0, 0], Lambda[..., 0, 1], Lambda[..., 1, 1]
+    return (a + c) / (a * c - b * b)
+
+
+def _value(array: np.ndarray) -> np.ndarray:
+    """Float values of a float or automatic-differentiation array (for masks)."""
+    if array.dtype != object:
+        return array
+    return np.vectorize(lambda s: s.value() if hasattr(s, "value") else float(s))(array)
+
+
+class Objective:
+    """f of DESIGN 2.4 for one belief; call :meth:`evaluate` on (K, N, 2) configurations.
+
+    Everything that does not depend on the hypothetical robot positions (the predicted
+    priors and their inverses) is computed once here.
+    """
+
+    def __init__(
+        self,
+        belief: Belief,
+        model: SystemModel,
+        weights: tuple[float, float] = (1.0, 1.0),
+        trace_inverse: Callable[[np.ndarray], np.ndarray] = trace_inverse_spd,
+    ):
+        self.model = model
+        self.n_robots = belief.n_robots
+        self.weight_robots, self.weight_targets = weights
+        self.trace_inverse = trace_inverse
+        n2 = 2 * self.n_robots
+        robot_prior = belief.robot_cov + model.robot_process_var * np.eye(n2)
+        gps = np.repeat(model.gps_mask(self.n_robots) / model.gps_var, 2)
+        # Position-independent part of Lambda_R: prior information plus GPS.
+        self.robot_base_information = np.linalg.inv(robot_prior) + np.diag(gps)
+        target_mean, target_cov = model.target_motion.predict(belief.target_mean, belief.target_cov)
+        self.target_positions = target_mean[:, :2]  # (M, 2) predicted means m_j
+        # (M, 2, 2): inverse of the predicted position marginal (the Schur complement).
+        self.target_prior_information = np.linalg.inv(target_cov[:, :2, :2])
+        self._fixed_robot_trace: float | None = None
+        if model.robot_sensor.position_independent and model.sensing_range is None:
+            zero = np.zeros((1, self.n_robots, 2))
+            self._fixed_robot_trace = float(self._robot_traces(zero)[0])
+
+    # -- targets ------------------------------------------------------------------------
+    def target_pair_information(self, q: np.ndarray) -> np.ndarray:
+        """Information (..., P, M, 2, 2) that robots at q (..., P, 2) give each target."""
+        delta = self.target_positions - q[..., :, None, :]  # (..., P, M, 2)
+        information = self.model.target_sensor.information(delta)
+        if self.model.sensing_range is not None:
+            in_range = self.model.in_range(_value(delta)).astype(float)
+            information = information * in_range[..., None, None]
+        return information
+
+    def target_traces(self, measured_information: np.ndarray) -> np.ndarray:
+        """sum_j tr(position block of Lambda_j^-1), (...,), from the summed measurement
+        information (..., M, 2, 2) of all robots."""
+        return trace_inverse_2x2(self.target_prior_information + measured_information).sum(-1)
+
+    # -- robots -------------------------------------------------------------------------
+    def robot_information(self, q: np.ndarray) -> np.ndarray:
+        """Lambda_R (K, 2N, 2N) for configurations q (K, N, 2)."""
+        k, n = q.shape[0], self.n_robots
+        delta = q[:, None, :, :] - q[:, :, None, :]  # (K, N, N, 2): q_j - q_i
+        pair = self.model.robot_sensor.information(delta)  # (K, N, N, 2, 2)
+        off_diagonal = ~np.eye(n, dtype=bool)
+        if self.model.sensing_range is not None:
+            off_diagonal = off_diagonal & self.model.in_range(_value(delta))
+        pair = pair * off_diagonal.astype(float)[..., None, None]
+        weight = pair + np.swapaxes(pair, 1, 2)  # ordered pairs (i, j) and (j, i)
+        laplacian = -weight
+        idx = np.arange(n)
+        laplacian[:, idx, idx] = weight.sum(axis=2)
+        laplacian = laplacian.transpose(0, 1, 3, 2, 4).reshape(k, 2 * n, 2 * n)
+        return self.robot_base_information + laplacian
+
+    def _robot_traces(self, q: np.ndarray) -> np.ndarray:
+        return self.trace_inverse(self.robot_information(q))
+
+    def robot_traces(self, q: np.ndarray) -> np.ndarray:
+        """tr(Lambda_R^-1), (K,), for configurations q (K, N, 2)."""
+        if self._fixed_robot_trace is not None:
+            return np.full(q.shape[0], self._fixed_robot_trace)
+        return self._robot_traces(q)
+
+    # -- f --------------------------------------------------------------------------------
+    def combine(self, trace_robots: np.ndarray, trace_targets: np.ndarray) -> ObjectiveValues:
+        total = self.weight_robots * trace_robots + self.weight_targets * trace_targets
+        return ObjectiveValues(total, trace_robots, trace_targets)
+
+    def evaluate(self, q: np.ndarray) -> ObjectiveValues:
+        """f and both traces for configurations q (K, N, 2) -> each (K,)."""
+        trace_targets = self.target_traces(self.target_pair_information(q).sum(axis=-4))
+        return self.combine(self.robot_traces(q), trace_targets)
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        """f (K,) for configurations q (K, N, 2)."""
+        return self.evaluate(q).total

@@ -1,0 +1,1 @@
+"""Figures. Plotting only reads results; it never calls the estimator or the planners."""

@@ -1,0 +1,174 @@
+"""The decoupled EKF: hand-computed updates, Joseph-form invariants, the iterated update."""
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from problems import random_belief
+
+from safetrack.config import ModelConfig
+from safetrack.estimation.belief import Belief
+from safetrack.estimation.ekf import DecoupledEKF, joseph_update, update_robots, update_targets
+from safetrack.models import SystemModel
+from safetrack.models.measurements import Measurements, draw_measurements
+
+
+def measurements(n, m, gps=None, robots=None, robots_valid=None, targets=None):
+    return Measurements(
+        gps=np.zeros((n, 2)) if gps is None else np.asarray(gps, float),
+        gps_valid=np.ones(n, bool) if gps is not None else np.zeros(n, bool),
+        robots=np.zeros((n, n, 2)) if robots is None else robots,
+        robots_valid=np.zeros((n, n), bool) if robots_valid is None else robots_valid,
+        targets=np.zeros((n, m, 2)) if targets is None else np.asarray(targets, float),
+        targets_valid=np.ones((n, m), bool),
+    )
+
+
+def test_gps_update_hand_values():
+    # prior N((0, 0), I), z = (1, 2), R = I: K = 1/2
+    model = SystemModel.from_config(ModelConfig())
+    x, P = update_robots(np.zeros((1, 2)), np.eye(2), measurements(1, 0, gps=[[1, 2]]), model)
+    np.testing.assert_allclose(x, [[0.5, 1.0]], rtol=1e-12)
+    np.testing.assert_allclose(P, 0.5 * np.eye(2), rtol=1e-12)
+
+
+def test_relative_update_hand_values():
+    # Robot 0 at (0, 0) sees robot 1 at (4, 0): R = (0.09 + 0.01 * 16) I = 0.25 I,
+    # H = [-I, I], S = 2.25 I, K = [-I; I] / 2.25, innovation (0.5, 0.5).
+    model = SystemModel.from_config(ModelConfig())
+    z_rel = np.zeros((2, 2, 2))
+    z_rel[0, 1] = [4.5, 0.5]
+    valid = np.array([[False, True], [False, False]])
+    z = measurements(2, 0, robots=z_rel, robots_valid=valid)
+    x, P = update_robots(np.array([[0.0, 0.0], [4.0, 0.0]]), np.eye(4), z, model)
+    g = 0.5 / 2.25
+    np.testing.assert_allclose(x, [[-g, -g], [4 + g, g]], rtol=1e-12)
+    expected = np.eye(4) - np.kron([[1, -1], [-1, 1]], np.eye(2)) / 2.25
+    np.testing.assert_allclose(P, expected, rtol=1e-12, atol=1e-15)
+
+
+def test_range_bearing_update_hand_values():
+    # Robot at the origin, target prior N((3, 4), I); z = (5.5, atan2(4, 3) + 0.1).
+    # The rows a = (3, 4)/d_s and b = (-4, 3)/d_s^2 of H are orthogonal: S is diagonal.
+    model = SystemModel.from_config(ModelConfig(ekf_iterations=1))
+    z = measurements(1, 1, targets=[[[5.5, math.atan2(4, 3) + 0.1]]])
+    x, P = update_targets(np.array([[3.0, 4.0]]), np.eye(2)[None], np.zeros((1, 2)), z, model)
+    ds2 = 25.25
+    a = np.array([3.0, 4.0]) / math.sqrt(ds2)
+    b = np.array([-4.0, 3.0]) / ds2
+    s0, s1 = 25 / ds2 + 0.34, 25 / ds2**2 + 0.0025
+    np.testing.assert_allclose(x[0], [3, 4] + a * 0.5 / s0 + b * 0.1 / s1, rtol=1e-12)
+    expected_P = np.eye(2) - np.outer(a, a) / s0 - np.outer(b, b) / s1
+    np.testing.assert_allclose(P[0], expected_P, rtol=1e-12, atol=1e-15)
+
+
+def test_joseph_form_equals_short_form_for_the_optimal_gain():
+    rng = np.random.default_rng(3)
+    P = random_belief(rng, 3, 0).robot_cov[None]
+    H = rng.standard_normal((1, 4, 6))
+    var = rng.uniform(0.1, 1, (1, 4))
+    _, P_joseph = joseph_update(np.zeros((1, 6)), P, np.zeros((1, 4)), H, var)
+    S = H[0] @ P[0] @ H[0].T + np.diag(var[0])
+    K = P[0] @ H[0].T @ np.linalg.inv(S)
+    np.testing.assert_allclose(P_joseph[0], (np.eye(6) - K @ H[0]) @ P[0], atol=1e-12)
+
+
+def test_grouped_robot_update_equals_one_batch_update():
+    rng = np.random.default_rng(4)
+    model = SystemModel.from_config(ModelConfig())
+    belief = random_belief(rng, 3, 0)
+    truth = belief.robot_mean + rng.normal(0, 1, (3, 2))
+    z = draw_measurements(model, truth, np.zeros((0, 2)), rng)
+    x, P = update_robots(belief.robot_mean, belief.robot_cov, z, model)
+    # The same measurements stacked into one H for one Joseph update.
+    rows_H, rows_r, rows_var = [], [], []
+    for i in range(3):
+        E_i = np.zeros((2, 6))
+        E_i[:, 2 * i : 2 * i + 2] = np.eye(2)
+        rows_H.append(E_i)
+        rows_r.append(z.gps[i] - belief.robot_mean[i])
+        rows_var.append(np.full(2, model.gps_var))
+        for j in range(3):
+            if i != j:
+                E = np.zeros((2, 6))
+                E[:, 2 * j : 2 * j + 2] += np.eye(2)
+                E[:, 2 * i : 2 * i + 2] -= np.eye(2)
+                delta = belief.robot_mean[j] - belief.robot_mean[i]
+                rows_H.append(E)
+                rows_r.append(z.robots[i, j] - delta)
+                rows_var.append(np.full(2, 0.09 + 0.01 * delta @ delta))
+    xb, Pb = joseph_update(
+        belief.robot_mean.reshape(1, -1),
+        belief.robot_cov[None],
+        np.concatenate(rows_r)[None],
+        np.concatenate(rows_H)[None],
+        np.concatenate(rows_var)[None],
+    )
+    np.testing.assert_allclose(x.reshape(-1), xb[0], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(P, Pb[0], rtol=1e-10, atol=1e-13)
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 4),
+    m=st.integers(1, 3),
+    target_model=st.sampled_from(["random_walk", "constant_velocity"]),
+    robot_sensor=st.sampled_from(["relative", "range_bearing"]),
+)
+@settings(max_examples=100, deadline=None)
+def test_covariances_stay_symmetric_positive_definite(seed, n, m, target_model, robot_sensor):
+    """20 predict/update steps per example, 100 examples: 2000 updates of each filter."""
+    rng = np.random.default_rng(seed)
+    model = SystemModel.from_config(
+        ModelConfig(target_model=target_model, robot_sensor=robot_sensor, ekf_iterations=5)
+    )
+    d = model.target_motion.dim
+    belief = random_belief(rng, n, m, d)
+    belief = Belief(
+        belief.robot_mean, 25 * belief.robot_cov, belief.target_mean, 1e3 * belief.target_cov
+    )
+    truth_r = belief.robot_mean + rng.normal(0, 5, (n, 2))
+    truth_t = belief.target_mean[:, :2] + rng.normal(0, 30, (m, 2))
+    ekf = DecoupledEKF(model)
+    for _ in range(20):
+        u = rng.uniform(-1, 1, (n, 2))
+        truth_r = truth_r + u + rng.normal(0, 0.1, (n, 2))
+        truth_t = truth_t + rng.normal(0, 0.5, (m, 2))
+        belief = ekf.update(ekf.predict(belief, u), draw_measurements(model, truth_r, truth_t, rng))
+        for P in [belief.robot_cov, *belief.target_cov]:
+            assert np.all(np.isfinite(P))
+            np.testing.assert_allclose(P, P.T, rtol=0, atol=1e-12 * np.abs(P).max())
+            assert np.linalg.eigvalsh(P).min() > 0
+
+
+def test_iterated_update_converges_from_a_very_poor_prior():
+    """P_T0 = 1000 I: the plain EKF lands tens of metres off; the iterated update does not."""
+    errors = {}
+    for iterations in (1, 20):
+        model = SystemModel.from_config(ModelConfig(ekf_iterations=iterations))
+        err = []
+        for seed in range(100):
+            rng = np.random.default_rng(seed)
+            robots = rng.uniform(-2, 2, (5, 2))
+            truth = rng.uniform(-3, 3, (5, 2))
+            prior = truth + math.sqrt(1000) * rng.standard_normal(truth.shape)
+            z = draw_measurements(model, robots, truth, rng)
+            x, _ = update_targets(prior, np.tile(1000 * np.eye(2), (5, 1, 1)), robots, z, model)
+            err.append(np.linalg.norm(x - truth, axis=1))
+        errors[iterations] = np.concatenate(err)
+    assert np.median(errors[1]) > 10.0
+    assert np.median(errors[20]) < 0.2
+    assert np.max(errors[20]) < 1.0
+
+
+def test_absent_measurements_change_nothing():
+    model = SystemModel.from_config(ModelConfig())
+    z = measurements(2, 1)
+    z = Measurements(
+        z.gps, z.gps_valid, z.robots, z.robots_valid, z.targets, np.zeros((2, 1), bool)
+    )
+    mean, cov = np.array([[1.0, 2.0]]), 7 * np.eye(2)[None]
+    x, P = update_targets(mean, cov, np.zeros((2, 2)), z, model)
+    np.testing.assert_array_equal(x, mean)
+    np.testing.assert_allclose(P, cov)
