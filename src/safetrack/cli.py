@@ -36,6 +36,17 @@ def _plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from safetrack.experiments.bench import SECTIONS, run_bench
+
+    sections = args.sections.split(",") if args.sections else list(SECTIONS)
+    unknown = [s for s in sections if s not in SECTIONS]
+    if unknown:
+        raise InputError(f"--sections: unknown {', '.join(unknown)}; known: {', '.join(SECTIONS)}")
+    print(run_bench(sections, quick=args.quick, out=args.out))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="safetrack",
@@ -59,6 +70,16 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--planner", help="override the problem's planner.kind")
     plan.add_argument("--figure", metavar="PNG", help="also draw the decision to this file")
     plan.set_defaults(handler=_plan)
+
+    bench = commands.add_parser(
+        "bench",
+        help="measure speed and greedy's gap; prints a table",
+        description="Benchmarks: medians and spreads over repeated runs on this machine.",
+    )
+    bench.add_argument("--sections", help="comma-separated subset (default: all)")
+    bench.add_argument("--quick", action="store_true", help="small sizes, few repeats")
+    bench.add_argument("--out", metavar="JSON", help="also write the rows to this file")
+    bench.set_defaults(handler=_bench)
     return parser
 
 

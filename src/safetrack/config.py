@@ -109,41 +109,41 @@ class PlannerConfig(Strict):
 # matrices
 
 
-def as_matrix(value: Any, shape: tuple[int, ...], what: str = "value") -> np.ndarray:
+def as_matrix(value: Any, shape: tuple[int, ...]) -> np.ndarray:
     """``value`` as a float array of ``shape``; raises ValueError naming the shape."""
     try:
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{what} must be a numeric array of shape {shape}") from None
+        raise ValueError(f"must be a numeric array of shape {shape}") from None
     if array.shape != shape:
-        raise ValueError(f"{what} must have shape {shape}, got {array.shape}")
+        raise ValueError(f"must have shape {shape}, got {array.shape}")
     if not np.all(np.isfinite(array)):
-        raise ValueError(f"{what} must be finite")
+        raise ValueError("must be finite")
     return array
 
 
-def check_spd(matrix: np.ndarray, what: str = "covariance") -> np.ndarray:
+def check_spd(matrix: np.ndarray) -> np.ndarray:
     """Raise ValueError unless ``matrix`` (..., n, n) is symmetric positive definite."""
     scale = max(1.0, float(np.max(np.abs(matrix))))
     if not np.allclose(matrix, np.swapaxes(matrix, -1, -2), rtol=0, atol=1e-9 * scale):
-        raise ValueError(f"{what} must be symmetric")
+        raise ValueError("must be symmetric")
     try:
         np.linalg.cholesky(matrix)
     except np.linalg.LinAlgError:
-        raise ValueError(f"{what} must be positive definite") from None
+        raise ValueError("must be positive definite") from None
     return matrix
 
 
-def covariance_from(value: float | list, n: int, what: str = "covariance") -> np.ndarray:
+def covariance_from(value: float | list, n: int) -> np.ndarray:
     """A scalar s -> s I_n; a 2x2 matrix -> repeated on the diagonal; an n x n matrix as is."""
     if isinstance(value, int | float):
         if value <= 0:
-            raise ValueError(f"{what} must be positive")
+            raise ValueError("must be positive")
         return float(value) * np.eye(n)
     array = np.asarray(value, dtype=float)
     if array.shape == (2, 2) and n % 2 == 0:
         array = np.kron(np.eye(n // 2), array)
-    return check_spd(as_matrix(array, (n, n), what), what)
+    return check_spd(as_matrix(array, (n, n)))
 
 
 # ---------------------------------------------------------------------------------------
@@ -166,7 +166,7 @@ class RobotSnapshot(Strict):
     def _cov(cls, cov: list[list[float]], info: Any) -> list[list[float]]:
         if "mean" in info.data:
             n = 2 * len(info.data["mean"])
-            check_spd(as_matrix(cov, (n, n), f"a {n} x {n} matrix"))
+            check_spd(as_matrix(cov, (n, n)))
         return cov
 
 
@@ -186,7 +186,7 @@ class TargetSnapshot(Strict):
     def _cov(cls, cov: list[list[list[float]]], info: Any) -> list[list[list[float]]]:
         if "mean" in info.data:
             m, d = len(info.data["mean"]), len(info.data["mean"][0])
-            check_spd(as_matrix(cov, (m, d, d), f"a list of {m} {d} x {d} matrices"))
+            check_spd(as_matrix(cov, (m, d, d)))
         return cov
 
 

@@ -33,7 +33,13 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
 
 def _sym2(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
     """The symmetric (..., 2, 2) matrix [[xx, xy], [xy, yy]]."""
-    return np.stack([np.stack([xx, xy], axis=-1), np.stack([xy, yy], axis=-1)], axis=-2)
+    xx, xy, yy = np.broadcast_arrays(xx, xy, yy)
+    out = np.empty(xx.shape + (2, 2), dtype=np.result_type(xx, xy, yy))
+    out[..., 0, 0] = xx
+    out[..., 0, 1] = xy
+    out[..., 1, 0] = xy
+    out[..., 1, 1] = yy
+    return out
 
 
 class PairSensor(ABC):
@@ -98,7 +104,7 @@ class Relative(PairSensor):
 
     def information(self, delta):
         c = 1.0 / self._variance(delta)
-        return _sym2(c, 0.0 * c, c)
+        return c[..., None, None] * np.eye(2)
 
     @property
     def position_independent(self) -> bool:

@@ -12,10 +12,11 @@ class GreedyPlanner(Planner):
     ``xhat + chosen input``, robot i at ``xhat + candidate`` and robots > i at ``xhat``
     (zero input); robot i keeps the first candidate with the strictly smallest f.
 
-    All of robot i's candidates are evaluated in one batched call. The targets' information
-    from the robots that do not move in round i is summed once per round and reused for
-    every candidate. ``batched=False`` evaluates the candidates one at a time through the
-    full objective instead: the same decisions, kept as the benchmark's baseline.
+    All of robot i's candidates are evaluated in one batched call. What does not move in
+    round i is built once per round and reused for every candidate: the targets'
+    information from the other robots, and the robot block's pairs without robot i.
+    ``batched=False`` evaluates the candidates one at a time through the full objective
+    instead: the same decisions, kept as the benchmark's baseline.
     """
 
     name = "greedy"
@@ -35,19 +36,21 @@ class GreedyPlanner(Planner):
             return self._choose_one_at_a_time(objective, U, xhat, chosen)
         contributions = objective.target_pair_information(q)  # (N, M, 2, 2)
         total = contributions.sum(axis=0)  # (M, 2, 2)
+        W = objective.pair_weights(q[None])[0]  # (N, N, 2, 2) robot pairs at q
         for i in range(n):
             others = total - contributions[i]
             positions = xhat[i] + U  # (C, 2)
             candidate_info = objective.target_pair_information(positions[:, None, :])[:, 0]
             trace_targets = objective.target_traces(others + candidate_info)
-            configurations = np.broadcast_to(q, (c, n, 2)).copy()
-            configurations[:, i] = positions
-            values = objective.combine(objective.robot_traces(configurations), trace_targets)
+            trace_robots, W_i = objective.robot_traces_moving(W, q, i, positions)
+            values = objective.combine(trace_robots, trace_targets)
             best = int(np.argmin(values.total))  # first occurrence = first strict minimum
             chosen[i] = U[best]
             q[i] = positions[best]
             contributions[i] = candidate_info[best]
             total = others + contributions[i]
+            W[i, :] = W_i[best]
+            W[:, i] = W_i[best]
         return _result(values, best, chosen, n * c)
 
     @staticmethod

@@ -30,9 +30,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import lapack
 
 from safetrack.estimation.belief import Belief
 from safetrack.models import SystemModel
+
+# Matrix size up to which trace_inverse_spd uses one batched numpy inverse.
+_SMALL = 40
 
 
 @dataclass(frozen=True)
@@ -45,12 +49,23 @@ class ObjectiveValues:
 
 
 def trace_inverse_spd(Lambda: np.ndarray) -> np.ndarray:
-    """tr(Lambda^-1) of symmetric positive definite matrices (..., n, n), via Cholesky:
-    tr(Lambda^-1) = |L^-1|_F^2 for Lambda = L L^T."""
-    L = np.linalg.cholesky(Lambda)
-    eye = np.broadcast_to(np.eye(Lambda.shape[-1]), Lambda.shape)
-    L_inv = np.linalg.solve(L, eye)
-    return np.einsum("...ij,...ij->...", L_inv, L_inv)
+    """tr(Lambda^-1) of symmetric positive definite matrices (K, n, n) -> (K,).
+
+    Small matrices: one batched inverse (numpy's per-call overhead dominates there).
+    Large ones: per matrix, Cholesky Lambda = L L^T and tr(Lambda^-1) = |L^-1|_F^2 with a
+    triangular inverse, a third of the flops of a general inverse.
+    """
+    if Lambda.shape[-1] <= _SMALL:
+        return np.trace(np.linalg.inv(Lambda), axis1=-2, axis2=-1)
+    out = np.empty(Lambda.shape[0])
+    for k, matrix in enumerate(Lambda):
+        L, info = lapack.dpotrf(matrix, lower=1, clean=1)
+        if info == 0:
+            L_inv, info = lapack.dtrtri(L, lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError("information matrix is not positive definite")
+        out[k] = np.einsum("ij,ij->", L_inv, L_inv)
+    return out
 
 
 def trace_inverse_2x2(Lambda: np.ndarray) -> np.ndarray:
@@ -96,7 +111,7 @@ class Objective:
         self._fixed_robot_trace: float | None = None
         if model.robot_sensor.position_independent and model.sensing_range is None:
             zero = np.zeros((1, self.n_robots, 2))
-            self._fixed_robot_trace = float(self._robot_traces(zero)[0])
+            self._fixed_robot_trace = float(self.trace_inverse(self.robot_information(zero))[0])
 
     # -- targets ------------------------------------------------------------------------
     def target_pair_information(self, q: np.ndarray) -> np.ndarray:
@@ -114,30 +129,69 @@ class Objective:
         return trace_inverse_2x2(self.target_prior_information + measured_information).sum(-1)
 
     # -- robots -------------------------------------------------------------------------
-    def robot_information(self, q: np.ndarray) -> np.ndarray:
-        """Lambda_R (K, 2N, 2N) for configurations q (K, N, 2)."""
-        k, n = q.shape[0], self.n_robots
-        delta = q[:, None, :, :] - q[:, :, None, :]  # (K, N, N, 2): q_j - q_i
-        pair = self.model.robot_sensor.information(delta)  # (K, N, N, 2, 2)
-        off_diagonal = ~np.eye(n, dtype=bool)
+    def pair_weights(self, q: np.ndarray) -> np.ndarray:
+        """W (K, N, N, 2, 2): the information of the ordered pairs (i, j) and (j, i)
+        together, for configurations q (K, N, 2); zero on the diagonal and out of range."""
+        W = self.weights_between(q[:, :, None, :], q[:, None, :, :])
+        idx = np.arange(self.n_robots)
+        W[:, idx, idx] = 0.0
+        return W
+
+    def weights_between(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Pair weights (..., 2, 2) of robots at p (..., 2) and q (..., 2), broadcast:
+        info(q - p) + info(p - q), zero where the two are out of sensing range."""
+        sensor = self.model.robot_sensor
+        delta = q - p
+        W = sensor.information(delta) + sensor.information(-delta)
         if self.model.sensing_range is not None:
-            off_diagonal = off_diagonal & self.model.in_range(_value(delta))
-        pair = pair * off_diagonal.astype(float)[..., None, None]
-        weight = pair + np.swapaxes(pair, 1, 2)  # ordered pairs (i, j) and (j, i)
-        laplacian = -weight
+            in_range = self.model.in_range(_value(delta)).astype(float)
+            W = W * in_range[..., None, None]
+        return W
+
+    def assemble(self, W: np.ndarray) -> np.ndarray:
+        """Lambda_R (K, 2N, 2N) from pair weights W (K, N, N, 2, 2): the base information
+        plus the block Laplacian (diagonal blocks sum_j W_ij, off-diagonal -W_ij)."""
+        k, n = W.shape[0], self.n_robots
+        laplacian = -W
         idx = np.arange(n)
-        laplacian[:, idx, idx] = weight.sum(axis=2)
+        laplacian[:, idx, idx] = W.sum(axis=2)
         laplacian = laplacian.transpose(0, 1, 3, 2, 4).reshape(k, 2 * n, 2 * n)
         return self.robot_base_information + laplacian
 
-    def _robot_traces(self, q: np.ndarray) -> np.ndarray:
-        return self.trace_inverse(self.robot_information(q))
+    def robot_information(self, q: np.ndarray) -> np.ndarray:
+        """Lambda_R (K, 2N, 2N) for configurations q (K, N, 2)."""
+        return self.assemble(self.pair_weights(q))
 
     def robot_traces(self, q: np.ndarray) -> np.ndarray:
         """tr(Lambda_R^-1), (K,), for configurations q (K, N, 2)."""
         if self._fixed_robot_trace is not None:
             return np.full(q.shape[0], self._fixed_robot_trace)
-        return self._robot_traces(q)
+        return self.trace_inverse(self.robot_information(q))
+
+    def robot_traces_moving(
+        self, W: np.ndarray, q: np.ndarray, i: int, positions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """tr(Lambda_R^-1), (K,), for the configuration q (N, 2) with robot i moved to each
+        of ``positions`` (K, 2); W (N, N, 2, 2) are q's own pair weights. Equals
+        ``robot_traces`` of those K configurations, but the pairs that do not involve
+        robot i are assembled once, not K times. Also returns robot i's new pair weights
+        (K, N, 2, 2), so that a caller can keep W current."""
+        k, n = positions.shape[0], self.n_robots
+        W_i = self.weights_between(positions[:, None, :], q[None, :, :])  # (K, N, 2, 2)
+        W_i[:, i] = 0.0  # robot i with every other robot j
+        if self._fixed_robot_trace is not None:
+            return np.full(k, self._fixed_robot_trace), W_i
+        others = W.copy()
+        others[i, :] = 0.0
+        others[:, i] = 0.0
+        Lambda = np.repeat(self.assemble(others[None]), k, axis=0)
+        blocks = Lambda.reshape(k, n, 2, n, 2)  # a view: blocks[:, a, :, b, :] is block (a, b)
+        idx = np.arange(n)
+        blocks[:, i, :, i, :] += W_i.sum(axis=1)
+        blocks[:, idx, :, idx, :] += np.swapaxes(W_i, 0, 1)  # diagonal block of every j
+        blocks[:, i, :, :, :] -= np.swapaxes(W_i, 1, 2)
+        blocks[:, :, :, i, :] -= W_i
+        return self.trace_inverse(Lambda), W_i
 
     # -- f --------------------------------------------------------------------------------
     def combine(self, trace_robots: np.ndarray, trace_targets: np.ndarray) -> ObjectiveValues:

@@ -1,0 +1,119 @@
+"""Planners: greedy against the golden answers and the exhaustive optimum; random; limits."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from problems import random_problem
+
+from safetrack.config import load_problem
+from safetrack.errors import PlanningError
+from safetrack.planning import get_planner
+from safetrack.planning.greedy import GreedyPlanner
+
+GOLDEN = Path(__file__).parents[1] / "data" / "golden"
+GOLDEN_CASES = sorted(p.stem for p in GOLDEN.glob("plan-?.json"))
+
+
+def plan(problem, kind=None, seed=0, **options):
+    config = problem.planner if kind is None else problem.planner.model_copy(update={"kind": kind})
+    return get_planner(config, **options).plan(problem, np.random.default_rng(seed))
+
+
+@pytest.mark.parametrize("case", GOLDEN_CASES)
+def test_greedy_matches_golden(case):
+    problem = load_problem(GOLDEN / f"{case}.json")
+    expected = json.loads((GOLDEN / f"{case}.expected.json").read_text())
+    result = plan(problem)
+    np.testing.assert_allclose(result.controls, expected["greedy"]["controls"], atol=1e-12)
+    for key in ("objective", "trace_robots", "trace_targets"):
+        assert getattr(result, key) == pytest.approx(expected["greedy"][key], rel=1e-9)
+    n, c = problem.belief.n_robots, problem.candidates.shape[0]
+    assert result.evaluations == n * c
+
+
+WITH_EXHAUSTIVE = [
+    case
+    for case in GOLDEN_CASES
+    if "exhaustive" in json.loads((GOLDEN / f"{case}.expected.json").read_text())
+]
+
+
+def test_golden_cases_with_exhaustive_answers():
+    assert WITH_EXHAUSTIVE == ["plan-1", "plan-2", "plan-3"]
+
+
+@pytest.mark.parametrize("case", WITH_EXHAUSTIVE)
+def test_exhaustive_matches_golden(case):
+    problem = load_problem(GOLDEN / f"{case}.json")
+    expected = json.loads((GOLDEN / f"{case}.expected.json").read_text())
+    result = plan(problem, "exhaustive")
+    np.testing.assert_allclose(result.controls, expected["exhaustive"]["controls"], atol=1e-12)
+    assert result.objective == pytest.approx(expected["exhaustive"]["objective"], rel=1e-9)
+
+
+def test_greedy_objective_is_f_at_its_controls():
+    rng = np.random.default_rng(1)
+    problem = random_problem(rng, 4, 3)
+    result = plan(problem)
+    f = problem.objective()(problem.belief.robot_mean[None] + result.controls[None])[0]
+    assert result.objective == pytest.approx(f, rel=1e-12)
+
+
+def test_batched_and_one_at_a_time_greedy_decide_the_same():
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        problem = random_problem(rng, 5, 4)
+        batched = plan(problem)
+        baseline = get_planner(problem.planner, batched=False).plan(problem, rng)
+        assert isinstance(get_planner(problem.planner), GreedyPlanner)
+        np.testing.assert_array_equal(batched.controls, baseline.controls)
+        assert batched.objective == pytest.approx(baseline.objective, rel=1e-12)
+
+
+def greedy_and_exhaustive(n_problems=200):
+    """(greedy, exhaustive, problem) for random problems with N <= 3, 9 candidates."""
+    for seed in range(n_problems):
+        rng = np.random.default_rng(1000 + seed)
+        n = 1 + seed % 3
+        problem = random_problem(rng, n, int(rng.integers(1, 4)))
+        yield plan(problem), plan(problem, "exhaustive"), problem
+
+
+def test_greedy_against_exhaustive_on_small_problems():
+    ratios = []
+    for greedy, exhaustive, problem in greedy_and_exhaustive():
+        objective = problem.objective()
+        xhat = problem.belief.robot_mean
+        zero = objective(xhat[None])[0]
+        first_robot_alone = objective(
+            xhat[None]
+            + np.pad(problem.candidates[:, None, :], ((0, 0), (0, xhat.shape[0] - 1), (0, 0)))
+        )
+        assert exhaustive.objective <= greedy.objective * (1 + 1e-12)
+        assert greedy.objective <= zero * (1 + 1e-12)  # the zero input is always a candidate
+        assert greedy.objective <= first_robot_alone.min() * (1 + 1e-12)  # greedy's 1st round
+        if xhat.shape[0] == 1:
+            assert greedy.objective == pytest.approx(exhaustive.objective, rel=1e-12)
+        ratios.append(greedy.objective / exhaustive.objective)
+    ratios = np.array(ratios)
+    assert ratios.mean() < 1.01  # within a few percent on average (measured: 1.0009)
+    assert ratios.max() < 1.10  # and in the worst case (measured: 1.034)
+
+
+def test_random_is_seeded_and_uses_the_candidates():
+    rng = np.random.default_rng(2)
+    problem = random_problem(rng, 6, 2)
+    a, b = plan(problem, "random", seed=3), plan(problem, "random", seed=3)
+    np.testing.assert_array_equal(a.controls, b.controls)
+    assert not np.array_equal(a.controls, plan(problem, "random", seed=4).controls)
+    for u in a.controls:
+        assert np.min(np.linalg.norm(problem.candidates - u, axis=1)) == 0.0
+
+
+def test_exhaustive_refuses_too_large_a_search():
+    rng = np.random.default_rng(3)
+    problem = random_problem(rng, 8, 2, kind="exhaustive")
+    with pytest.raises(PlanningError, match=r"planner\.max_evaluations: .*9\^8 = 43046721"):
+        plan(problem)

@@ -1,0 +1,128 @@
+"""`safetrack plan`: output contract, and one-line errors with exit status 2."""
+
+import copy
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from safetrack.cli import main
+
+ROOT = Path(__file__).parents[1]
+GOLDEN = ROOT / "tests" / "data" / "golden"
+PROBLEM = json.loads((GOLDEN / "plan-2.json").read_text())
+
+
+def run(capsys, tmp_path, problem, *args):
+    path = tmp_path / "problem.json"
+    path.write_text(problem if isinstance(problem, str) else json.dumps(problem))
+    code = main(["plan", str(path), *args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_plan_prints_the_documented_json(capsys, tmp_path):
+    code, out, err = run(capsys, tmp_path, PROBLEM)
+    assert code == 0 and err == ""
+    result = json.loads(out)
+    expected = json.loads((GOLDEN / "plan-2.expected.json").read_text())["greedy"]
+    assert {
+        "planner",
+        "controls",
+        "objective",
+        "trace_robots",
+        "trace_targets",
+        "evaluations",
+        "time_ms",
+    } <= set(result)
+    assert result["planner"] == "greedy"
+    assert result["objective"] == pytest.approx(expected["objective"], rel=1e-9)
+    assert result["evaluations"] == 2 * 9
+
+
+def test_plan_planner_override_and_figure(capsys, tmp_path):
+    figure = tmp_path / "fig" / "plan.png"
+    code, out, _ = run(
+        capsys, tmp_path, PROBLEM, "--planner", "exhaustive", "--figure", str(figure)
+    )
+    assert code == 0
+    assert json.loads(out)["evaluations"] == 81
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def mutated(path, value):
+    problem = copy.deepcopy(PROBLEM)
+    *parents, last = path
+    node = problem
+    for key in parents:
+        node = node[key]
+    if value is KeyError:
+        del node[last]
+    else:
+        node[last] = value
+    return problem
+
+
+NAN = float("nan")
+BAD = [
+    (("robots",), KeyError, "robots: missing required key"),
+    (("model", "gps_sd"), 1.0, "model.gps_sd: unknown key"),
+    (("model", "gps_std"), "1.0", "model.gps_std: Input should be a valid number"),
+    (("model", "gps_std"), NAN, "model.gps_std: Input should be a finite number"),
+    (("model", "gps_std"), -1.0, "model.gps_std: Input should be greater than 0"),
+    (("model", "relative", "std0"), 0.0, "model.relative.std0: Input should be greater than 0"),
+    (("robots", "cov"), [[1.0, 0.0], [0.0, 1.0]], "robots.cov: must have shape (4, 4)"),
+    (("robots", "mean"), [[0.0, 1.0, 2.0]], "robots.mean: must be a non-empty list of [x, y]"),
+    (("targets", "cov"), [[[1.0, 2.0], [2.0, 1.0]]] * 3, "targets.cov: must be positive definite"),
+    (("targets", "cov"), [[[1.0, 0.5], [0.0, 1.0]]] * 3, "targets.cov: must be symmetric"),
+    (
+        ("planner", "candidates", "headings"),
+        0,
+        "planner.candidates.headings: Input should be greater than or equal to 1",
+    ),
+    (("planner", "kind"), "magic", "planner.kind: unknown planner 'magic'"),
+    (("seed",), 1.5, "seed: Input should be a valid integer"),
+    (("planner", "candidates", "magnitude"), KeyError, "planner.candidates.magnitude: required"),
+]
+
+
+@pytest.mark.parametrize(("path", "value", "message"), BAD, ids=[".".join(b[0]) for b in BAD])
+def test_bad_problem_is_one_line_exit_2(capsys, tmp_path, path, value, message):
+    figure = tmp_path / "plan.png"
+    code, out, err = run(capsys, tmp_path, mutated(path, value), "--figure", str(figure))
+    assert code == 2
+    assert out == ""
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert message in err, err
+    assert not figure.exists()
+
+
+def test_exhaustive_too_large_names_the_field(capsys, tmp_path):
+    problem = json.loads((GOLDEN / "plan-4.json").read_text())
+    problem["planner"]["kind"] = "exhaustive"
+    problem["planner"]["max_evaluations"] = 1000
+    code, _, err = run(capsys, tmp_path, problem)
+    assert code == 2 and "planner.max_evaluations: exhaustive search over 9^4 = 6561" in err
+
+
+@pytest.mark.parametrize(
+    ("text", "message"), [("{", "not valid JSON"), ("[]", "Input should be a valid dictionary")]
+)
+def test_unreadable_problem(capsys, tmp_path, text, message):
+    code, _, err = run(capsys, tmp_path, text)
+    assert code == 2 and message in err
+
+
+def test_missing_file(capsys, tmp_path):
+    assert main(["plan", str(tmp_path / "nope.json")]) == 2
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_console_script_exit_status_and_help():
+    exe = Path(sys.executable).with_name("safetrack")
+    ok = subprocess.run([exe, "plan", "--help"], capture_output=True, text=True)
+    assert ok.returncode == 0 and "PROBLEM.json" in ok.stdout
+    bad = subprocess.run([exe, "plan", "missing.json"], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
