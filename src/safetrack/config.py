@@ -106,6 +106,114 @@ class PlannerConfig(Strict):
 
 
 # ---------------------------------------------------------------------------------------
+# safety filter (DESIGN 2.7)
+
+
+class SafetyConfig(Strict):
+    enabled: bool = True
+    comm_range: PositiveFloat = 10.0  # m, r_c
+    d_min: PositiveFloat = 3.0  # m
+    eps: PositiveFloat = 0.03  # lambda_2 floor (the paper: 1e-5)
+    gamma_connectivity: PositiveFloat = 1.0
+    gamma_collision: Annotated[float, Field(gt=0, le=1)] = 1.0
+    collision_form: Literal["discrete", "paper"] = "discrete"
+    margin_sigmas: NonNegativeFloat = 2.0  # kappa; 0 gives the paper's filter
+    margin_cap: NonNegativeFloat = 1.0  # m
+
+
+# ---------------------------------------------------------------------------------------
+# scenario file (DESIGN section 3)
+
+
+class LayoutConfig(Strict):
+    """Positions by rule: ``circle`` (radius about center), ``line`` / ``grid`` (spacing,
+    centred), ``uniform`` (drawn in the box low..high from the scenario's seed)."""
+
+    layout: Literal["circle", "line", "grid", "uniform"]
+    count: Annotated[int, Field(ge=1)]
+    center: list[float] = [0.0, 0.0]  # m
+    radius: PositiveFloat = 4.0  # m, circle
+    spacing: PositiveFloat = 3.5  # m, line and grid
+    low: list[float] = [0.0, 0.0]  # m, uniform
+    high: list[float] = [10.0, 10.0]  # m, uniform
+
+    @field_validator("center", "low", "high")
+    @classmethod
+    def _point(cls, point: list[float]) -> list[float]:
+        if len(point) != 2:
+            raise ValueError("must be [x, y]")
+        return point
+
+
+Positions = list[list[float]] | LayoutConfig
+
+
+def position_count(spec: Positions) -> int:
+    return spec.count if isinstance(spec, LayoutConfig) else len(spec)
+
+
+def layout_positions(spec: Positions, rng: np.random.Generator | None = None) -> np.ndarray | None:
+    """(count, 2) positions of an explicit list or a layout; a ``uniform`` layout is drawn
+    from ``rng`` (None without one)."""
+    if not isinstance(spec, LayoutConfig):
+        return np.asarray(spec, dtype=float).reshape(-1, 2)
+    center, k = np.asarray(spec.center, dtype=float), spec.count
+    if spec.layout == "circle":
+        angle = 2 * np.pi * np.arange(k) / k
+        return center + spec.radius * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    if spec.layout == "line":
+        offsets = spec.spacing * (np.arange(k) - (k - 1) / 2)
+        return center + np.stack([offsets, np.zeros(k)], axis=-1)
+    if spec.layout == "grid":
+        cols = int(np.ceil(np.sqrt(k)))
+        rows = int(np.ceil(k / cols))
+        index = np.arange(k)
+        x = spec.spacing * (index % cols - (cols - 1) / 2)
+        y = spec.spacing * (index // cols - (rows - 1) / 2)
+        return center + np.stack([x, y], axis=-1)
+    if rng is None:
+        return None
+    return rng.uniform(spec.low, spec.high, (k, 2))
+
+
+class RobotsConfig(Strict):
+    initial: Positions  # true initial positions (N, 2) m, or a layout
+    initial_cov: PositiveFloat | list[list[float]] = 25.0  # scalar, 2 x 2 or 2N x 2N, m^2
+    u_max: PositiveFloat = 1.0  # m per step
+
+
+class TargetMotionConfig(Strict):
+    """How the targets truly move (the estimator does not know it)."""
+
+    kind: Literal["constant_velocity", "waypoints", "random_walk"] = "random_walk"
+    velocities: list[list[float]] | None = None  # (M, 2) m per step, constant_velocity
+    waypoints: list[list[list[float]]] | None = None  # per target [[x, y], ...], waypoints
+    speed: PositiveFloat = 0.5  # m per step along the waypoints
+    std: PositiveFloat = 0.3  # m per step, random_walk
+
+
+class TargetsConfig(Strict):
+    initial: Positions  # (M, 2) m
+    # Scalar, 2 x 2 or (M*2) x (M*2) for the positions, m^2; a constant-velocity filter
+    # starts its velocities at 0 with variance 1 (m/step)^2.
+    initial_cov: PositiveFloat | list[list[float]] = 1000.0
+    motion: TargetMotionConfig = TargetMotionConfig()
+
+
+class Scenario(Strict):
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")] = "scenario"
+    seed: Annotated[int, Field(ge=0)] = 0
+    steps: Annotated[int, Field(ge=1)] = 50
+    dt: PositiveFloat = 1.0  # s per step
+    robots: RobotsConfig
+    targets: TargetsConfig
+    model: ModelConfig = ModelConfig()
+    planner: PlannerConfig = PlannerConfig()
+    safety: SafetyConfig = SafetyConfig()
+    backend: Literal["kinematic", "quadrotor"] = "kinematic"
+
+
+# ---------------------------------------------------------------------------------------
 # matrices
 
 
@@ -252,3 +360,118 @@ def load_problem(source: str | Path | dict) -> Any:
         return PlanningProblem.from_file(problem_file)
     except ValueError as error:
         raise InputError(f"{name}: {error}") from None
+
+
+# ---------------------------------------------------------------------------------------
+# scenarios
+
+
+def builtin_scenarios() -> dict[str, str]:
+    """Built-in scenario name -> its YAML text (shipped in ``safetrack/scenarios``)."""
+    from importlib import resources
+
+    folder = resources.files("safetrack") / "scenarios"
+    return {
+        entry.name.removesuffix(".yaml"): entry.read_text()
+        for entry in sorted(folder.iterdir(), key=lambda e: e.name)
+        if entry.name.endswith(".yaml")
+    }
+
+
+def read_scenario_data(source: str | Path) -> tuple[dict, str]:
+    """(data, where) of a built-in scenario name or a YAML file."""
+    import yaml
+
+    builtins = builtin_scenarios()
+    if str(source) in builtins:
+        text, where = builtins[str(source)], str(source)
+    else:
+        path = Path(source)
+        where = str(path)
+        try:
+            text = path.read_text()
+        except FileNotFoundError:
+            known = ", ".join(builtins)
+            raise InputError(f"{where}: no such file or built-in scenario ({known})") from None
+        except OSError as error:
+            raise InputError(f"{where}: cannot read ({error.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        line = f" (line {mark.line + 1})" if mark is not None else ""
+        raise InputError(f"{where}: not valid YAML{line}") from None
+    return data, where
+
+
+def load_scenario(source: str | Path, **overrides: Any) -> Scenario:
+    """A validated scenario from a built-in name or a YAML file, with top-level overrides
+    (``seed``, ``steps``, ``backend``, ``planner`` = a planner kind) applied first."""
+    data, where = read_scenario_data(source)
+    if not isinstance(data, dict):
+        raise InputError(f"{where}: a scenario must be a mapping of keys")
+    data = dict(data)
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        if key == "planner":
+            data["planner"] = {**(data.get("planner") or {}), "kind": value}
+        else:
+            data[key] = value
+    scenario = validate(Scenario, data, where)
+    check_scenario(scenario, where)
+    return scenario
+
+
+def check_scenario(scenario: Scenario, where: str) -> None:
+    """Checks across fields; InputError naming the field."""
+
+    def fail(message: str) -> None:
+        raise InputError(f"{where}: {message}")
+
+    for name, spec in (
+        ("robots.initial", scenario.robots.initial),
+        ("targets.initial", scenario.targets.initial),
+    ):
+        if isinstance(spec, list) and (len(spec) == 0 or any(len(p) != 2 for p in spec)):
+            fail(f"{name}: must be a non-empty list of [x, y] positions")
+    robots = layout_positions(scenario.robots.initial)
+    n = position_count(scenario.robots.initial)
+    m = position_count(scenario.targets.initial)
+    for name, cov, size in (
+        ("robots.initial_cov", scenario.robots.initial_cov, 2 * n),
+        ("targets.initial_cov", scenario.targets.initial_cov, 2 * m),
+    ):
+        try:
+            covariance_from(cov, size)
+        except ValueError as error:
+            fail(f"{name}: {error}")
+    motion = scenario.targets.motion
+    if motion.kind == "constant_velocity":
+        if motion.velocities is None:
+            fail("targets.motion.velocities: required for constant_velocity")
+        if np.shape(motion.velocities) != (m, 2):
+            fail(f"targets.motion.velocities: must be {m} [vx, vy] pairs")
+    if motion.kind == "waypoints":
+        if motion.waypoints is None or len(motion.waypoints) != m:
+            fail(f"targets.motion.waypoints: must list waypoints for each of the {m} targets")
+        for route in motion.waypoints:
+            if not route or any(len(p) != 2 for p in route):
+                fail("targets.motion.waypoints: each route is a non-empty list of [x, y]")
+    if any(i >= n for i in scenario.model.gps_denied):
+        fail(f"model.gps_denied: indices must be below the {n} robots")
+    if scenario.safety.enabled and robots is not None and n > 1:
+        from safetrack.safety.connectivity import algebraic_connectivity, min_distance
+
+        positions = np.asarray(robots, dtype=float)
+        closest = min_distance(positions)
+        if closest < scenario.safety.d_min:
+            fail(
+                f"robots.initial: robots start {closest:.3g} m apart, closer than "
+                f"safety.d_min = {scenario.safety.d_min:g}"
+            )
+        if algebraic_connectivity(positions, scenario.safety.comm_range) <= 0.0:
+            fail(
+                "robots.initial: the initial team is disconnected at "
+                f"safety.comm_range = {scenario.safety.comm_range:g}"
+            )

@@ -1,0 +1,282 @@
+r"""The control-barrier-function QP safety filter (the paper's eq. 14; DESIGN 2.7).
+
+Given the estimated positions :math:`\hat p` (N x 2), the robots' covariance and the
+planner's :math:`u_{des}`, solve with Clarabel
+
+.. math:: \min_u \tfrac12 |u - u_{des}|^2 + \rho \textstyle\sum_k s_k
+
+subject to, each CBF row with a slack :math:`s_k \ge 0` under an exact L1 penalty,
+
+- connectivity: :math:`\beta^T u \ge -\gamma_c (\lambda_2 - \epsilon)` on the pessimistic
+  graph, whose weights are evaluated at :math:`d_{ij} + m_{ij}`;
+- collision, every pair that could bind this step, form ``discrete``:
+  :math:`2 (p_i - p_j)^T (u_i - u_j) \ge -\gamma_d h_{ij}`,
+  :math:`h_{ij} = |p_i - p_j|^2 - (d_{min} + m_{ij})^2`; because
+  :math:`|p + u|^2 \ge |p|^2 + 2 p^T u` this guarantees
+  :math:`h_{ij}(t) \ge (1 - \gamma_d) h_{ij}(t-1)` for the planned configuration.
+  Form ``paper``: :math:`(p_i - p_j)^T (u_i - u_j) + \tfrac12 h_{ij}^3 \ge 0`;
+- speed: :math:`|u_i| \le u_{max}` as second-order cones (no slack: u = 0 satisfies them).
+
+Margins: :math:`m_{ij} = \min(\kappa s_{ij}, m_{cap})`, :math:`s_{ij}` the square root of the
+largest eigenvalue of :math:`\mathrm{Cov}(p_i - p_j)`. kappa = 0 and eps = 1e-5 give the
+paper's filter.
+
+:math:`\lambda_2` is not concave, so after the solve it is checked at
+:math:`\hat p + \alpha u` for alpha = 1, 1/2, ..., 0; scaling keeps the collision and speed
+rows satisfied and alpha = 0 keeps the current configuration. When the current estimate
+is outside the safe set the same rows steer it back; a disconnected pessimistic graph
+falls back to the nominal one, and a disconnected nominal graph to a row that draws the
+closest pair of robots of different components together.
+
+The filter knows nothing of the estimator: it sees positions and a covariance.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass
+
+import clarabel
+import numpy as np
+from scipy import sparse
+
+from safetrack.config import SafetyConfig
+from safetrack.safety.connectivity import (
+    DISCONNECTED,
+    algebraic_connectivity,
+    closest_pair_between_components,
+    connectivity,
+)
+
+# Penalty per unit of slack on a unit-gradient row: far above any multiplier these
+# problems reach (|u - u_des| is a few metres), so slacks are zero whenever rows are feasible.
+SLACK_PENALTY = 1e4
+# A slack above this counts as a relaxed row.
+SLACK_TOLERANCE = 1e-6
+# A row within this of equality counts as active.
+ACTIVE_TOLERANCE = 1e-6
+# Backtracking tries alpha = 1, 1/2, ..., 2^-BACKTRACKS, then 0.
+BACKTRACKS = 10
+# When reconnecting two components, aim the closest pair at this fraction of r_c.
+RECONNECT_FRACTION = 0.8
+
+
+class QPStatus(enum.Enum):
+    SOLVED = "solved"  # every row holds without slack
+    RELAXED = "relaxed"  # solved, but some rows needed slack (infeasible as posed)
+    FALLBACK = "fallback"  # the solver failed: zero input
+    DISABLED = "disabled"  # safety off: u = u_des
+
+
+class ConnectivityMode(enum.Enum):
+    PESSIMISTIC = "pessimistic"  # the margin-inflated graph (the normal case)
+    NOMINAL = "nominal"  # the pessimistic graph is disconnected: recover on the nominal one
+    RECONNECT = "reconnect"  # even the nominal graph is disconnected: draw a pair together
+    NONE = "none"  # a single robot
+
+
+@dataclass(frozen=True)
+class SafetyResult:
+    """u: (N, 2) the filtered input; ``scale`` the backtracking factor applied to it."""
+
+    u: np.ndarray
+    status: QPStatus
+    mode: ConnectivityMode
+    active: tuple[str, ...]
+    lambda2: float  # lambda_2 of the filter's graph at the planned configuration
+    scale: float
+    slack_max: float
+    time_ms: float
+
+
+def margins(robot_cov: np.ndarray, kappa: float, cap: float) -> np.ndarray:
+    """m_ij = min(kappa sqrt(lambda_max(Cov(p_i - p_j))), cap), (N, N), zero diagonal."""
+    n = robot_cov.shape[0] // 2
+    if kappa == 0.0:
+        return np.zeros((n, n))
+    blocks = robot_cov.reshape(n, 2, n, 2).transpose(0, 2, 1, 3)  # (N, N, 2, 2) P_ij
+    diagonal = blocks[np.arange(n), np.arange(n)]  # (N, 2, 2) P_ii
+    cov_diff = (
+        diagonal[:, None] + diagonal[None, :] - blocks - np.swapaxes(blocks, 0, 1)
+    )  # P_ii + P_jj - P_ij - P_ji
+    cov_diff = 0.5 * (cov_diff + np.swapaxes(cov_diff, -1, -2))
+    largest = np.linalg.eigvalsh(cov_diff)[..., -1]
+    m = np.minimum(kappa * np.sqrt(np.maximum(largest, 0.0)), cap)
+    np.fill_diagonal(m, 0.0)
+    return m
+
+
+class SafetyFilter:
+    """The CBF-QP of DESIGN 2.7 for a team with speed limit ``u_max`` (m per step)."""
+
+    def __init__(self, config: SafetyConfig, u_max: float):
+        self.config = config
+        self.u_max = u_max
+        self.settings = clarabel.DefaultSettings()
+        self.settings.verbose = False
+
+    def filter(
+        self, positions: np.ndarray, robot_cov: np.ndarray, u_des: np.ndarray
+    ) -> SafetyResult:
+        """Filter u_des (N, 2) at estimated positions (N, 2) with covariance (2N, 2N)."""
+        start = time.perf_counter()
+        if not self.config.enabled:
+            return SafetyResult(
+                u_des.copy(),
+                QPStatus.DISABLED,
+                ConnectivityMode.NONE,
+                (),
+                float("nan"),
+                1.0,
+                0.0,
+                1e3 * (time.perf_counter() - start),
+            )
+        cfg = self.config
+        m = margins(robot_cov, cfg.margin_sigmas, cfg.margin_cap)
+        rows, names = [], []  # each row (a, c): a . u >= c
+
+        mode, graph_margins, lambda2_now = self._connectivity_rows(positions, m, rows, names)
+        self._collision_rows(positions, m, rows, names)
+        u, status, slack_max, active = self._solve(u_des, rows, names)
+
+        scale, lambda2_planned = 1.0, lambda2_now
+        if mode in (ConnectivityMode.PESSIMISTIC, ConnectivityMode.NOMINAL):
+            # Safe now: the plan must stay at or above eps. Outside: lambda_2 must not fall.
+            required = min(cfg.eps, lambda2_now)
+            scale, lambda2_planned = self._backtrack(positions, u, graph_margins, required)
+            u = scale * u
+        elif mode is ConnectivityMode.RECONNECT:
+            lambda2_planned = algebraic_connectivity(positions + u, cfg.comm_range)
+        return SafetyResult(
+            u,
+            status,
+            mode,
+            active,
+            lambda2_planned,
+            scale,
+            slack_max,
+            1e3 * (time.perf_counter() - start),
+        )
+
+    # -- rows -----------------------------------------------------------------------------
+    def _connectivity_rows(self, positions, m, rows, names):
+        cfg = self.config
+        n = positions.shape[0]
+        if n < 2:
+            return ConnectivityMode.NONE, 0.0, 0.0
+        graph = connectivity(positions, cfg.comm_range, m)
+        mode, graph_margins = ConnectivityMode.PESSIMISTIC, m
+        if graph.lambda2 <= DISCONNECTED:
+            graph = connectivity(positions, cfg.comm_range)
+            mode, graph_margins = ConnectivityMode.NOMINAL, 0.0
+        if graph.lambda2 <= DISCONNECTED:
+            i, j = closest_pair_between_components(positions, graph.adjacency)
+            target = RECONNECT_FRACTION * cfg.comm_range
+            d = positions[i] - positions[j]
+            a = np.zeros((n, 2))
+            a[i], a[j] = -2 * d, 2 * d  # -d/dt |p_i - p_j|^2 >= -gamma (r^2 - |d|^2)
+            rows.append((a.ravel(), -cfg.gamma_connectivity * (target**2 - d @ d)))
+            names.append(f"reconnect({i},{j})")
+            return ConnectivityMode.RECONNECT, 0.0, graph.lambda2
+        rows.append((graph.beta.ravel(), -cfg.gamma_connectivity * (graph.lambda2 - cfg.eps)))
+        names.append("connectivity")
+        return mode, graph_margins, graph.lambda2
+
+    def _collision_rows(self, positions, m, rows, names):
+        cfg = self.config
+        n = positions.shape[0]
+        for i in range(n):
+            for j in range(i + 1, n):
+                d = positions[i] - positions[j]
+                dist2 = d @ d
+                h = dist2 - (cfg.d_min + m[i, j]) ** 2
+                reach = 2.0 * np.sqrt(dist2) * 2.0 * self.u_max  # max |2 d . (u_i - u_j)|
+                a = np.zeros((n, 2))
+                if cfg.collision_form == "discrete":
+                    if cfg.gamma_collision * h > reach:
+                        continue  # cannot bind this step
+                    a[i], a[j] = 2 * d, -2 * d
+                    c = -cfg.gamma_collision * h
+                else:  # the paper's cubic form
+                    if 0.5 * h**3 > reach / 2:
+                        continue
+                    a[i], a[j] = d, -d
+                    c = -0.5 * h**3
+                rows.append((a.ravel(), c))
+                names.append(f"collision({i},{j})")
+
+    # -- QP -------------------------------------------------------------------------------
+    def _solve(self, u_des, rows, names):
+        n2 = u_des.size
+        keep = [
+            (a / np.linalg.norm(a), c / np.linalg.norm(a), name)
+            for (a, c), name in zip(rows, names, strict=True)
+            if np.linalg.norm(a) > 1e-12
+        ]
+        # A row with a vanishing gradient cannot be helped by u; it is reported, not posed.
+        infeasible = [
+            name
+            for (a, c), name in zip(rows, names, strict=True)
+            if np.linalg.norm(a) <= 1e-12 and c > 0
+        ]
+        r = len(keep)
+        n_robots = n2 // 2
+        P = sparse.block_diag([sparse.identity(n2), sparse.csc_matrix((r, r))], format="csc")
+        q = np.concatenate([-u_des.ravel(), np.full(r, SLACK_PENALTY)])
+        G = np.array([a for a, _, _ in keep]).reshape(r, n2)
+        h = np.array([c for _, c, _ in keep])
+        # a . u + s >= c  <=>  -a . u - s <= -c ;  s >= 0 ;  |u_i| <= u_max
+        A_rows = [sparse.hstack([sparse.csc_matrix(-G), -sparse.identity(r)])] if r else []
+        b_parts = [-h] if r else []
+        cones = [clarabel.NonnegativeConeT(r)] if r else []
+        if r:
+            A_rows.append(sparse.hstack([sparse.csc_matrix((r, n2)), -sparse.identity(r)]))
+            b_parts.append(np.zeros(r))
+            cones.append(clarabel.NonnegativeConeT(r))
+        for i in range(n_robots):
+            E = sparse.lil_matrix((3, n2 + r))
+            E[1, 2 * i], E[2, 2 * i + 1] = -1.0, -1.0
+            A_rows.append(E)
+            b_parts.append(np.array([self.u_max, 0.0, 0.0]))
+            cones.append(clarabel.SecondOrderConeT(3))
+        A = sparse.vstack(A_rows, format="csc")
+        b = np.concatenate(b_parts)
+        try:
+            solver = clarabel.DefaultSolver(
+                sparse.triu(P, format="csc"), q, A, b, cones, self.settings
+            )
+            solution = solver.solve()
+            ok = solution.status in (
+                clarabel.SolverStatus.Solved,
+                clarabel.SolverStatus.AlmostSolved,
+            )
+            x = np.asarray(solution.x)
+        except Exception:  # noqa: BLE001 - any solver failure becomes the zero-input fallback
+            ok, x = False, np.full(n2 + r, np.nan)
+        if not ok or not np.all(np.isfinite(x)):
+            return np.zeros_like(u_des), QPStatus.FALLBACK, float("nan"), ()
+        u = x[:n2].reshape(u_des.shape)
+        s = x[n2:]
+        slack_max = float(s.max()) if r else 0.0
+        residual = G @ x[:n2] + s - h if r else np.zeros(0)
+        active = tuple(
+            name for (_, _, name), res in zip(keep, residual, strict=True) if res < ACTIVE_TOLERANCE
+        )
+        active += tuple(
+            f"speed({i})"
+            for i in range(n_robots)
+            if np.linalg.norm(u[i]) > self.u_max - ACTIVE_TOLERANCE
+        )
+        relaxed = slack_max > SLACK_TOLERANCE or bool(infeasible)
+        return u, QPStatus.RELAXED if relaxed else QPStatus.SOLVED, slack_max, active
+
+    def _backtrack(self, positions, u, graph_margins, required):
+        comm_range = self.config.comm_range
+        scale = 1.0
+        for _ in range(BACKTRACKS + 1):
+            lambda2 = algebraic_connectivity(positions + scale * u, comm_range, graph_margins)
+            if lambda2 >= required:
+                return scale, lambda2
+            scale *= 0.5
+        return 0.0, algebraic_connectivity(positions, comm_range, graph_margins)

@@ -1,0 +1,1 @@
+"""The simulator: the true world, its robot backends, the closed loop and its metrics."""

@@ -1,0 +1,186 @@
+"""The closed loop (DESIGN section 1): the one place that calls planner, safety filter,
+world and estimator.
+
+::
+
+    belief(t-1) --planner--> u_des --safety filter--> u --world--> truth(t), z(t)
+    belief(t-1) --EKF predict(u) + update(z(t))--> belief(t) --> metrics
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from safetrack.config import Scenario, covariance_from
+from safetrack.estimation.belief import Belief
+from safetrack.estimation.ekf import DecoupledEKF
+from safetrack.models import SystemModel
+from safetrack.planning import PlanningProblem, get_planner
+from safetrack.planning.candidates import candidate_inputs
+from safetrack.safety.cbf import QPStatus, SafetyFilter
+from safetrack.sim.metrics import estimate_metrics, planned_metrics
+from safetrack.sim.world import World
+
+# Velocity prior of a constant-velocity target filter: mean 0, variance 1 (m/step)^2.
+_VELOCITY_PRIOR_VAR = 1.0
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Everything a run produced. Shapes: T steps, N robots, M targets, d target state.
+
+    true_robots (T+1, N, 2), est_robots (T+1, N, 2), robot_cov (T+1, 2N, 2N),
+    true_targets (T+1, M, 2), est_targets (T+1, M, d), target_cov (T+1, M, d, d),
+    u_des (T, N, 2), u (T, N, 2); metrics: T+1 rows (row 0 is the prior).
+    """
+
+    scenario: Scenario
+    true_robots: np.ndarray
+    est_robots: np.ndarray
+    robot_cov: np.ndarray
+    true_targets: np.ndarray
+    est_targets: np.ndarray
+    target_cov: np.ndarray
+    u_des: np.ndarray
+    u: np.ndarray
+    metrics: list[dict]
+    backend_metrics: dict = field(default_factory=dict)  # per-step extras of a backend
+
+    @property
+    def fallbacks(self) -> int:
+        return sum(row["qp_status"] == QPStatus.FALLBACK.value for row in self.metrics)
+
+
+def initial_belief(
+    scenario: Scenario, model: SystemModel, world: World, rng: np.random.Generator
+) -> Belief:
+    """Truth + N(0, initial_cov), robots first, then targets."""
+    n, m = world.robot_positions.shape[0], world.target_positions.shape[0]
+    robot_cov = covariance_from(scenario.robots.initial_cov, 2 * n)
+    target_cov = covariance_from(scenario.targets.initial_cov, 2 * m)
+    robot_mean = world.robot_positions + rng.multivariate_normal(
+        np.zeros(2 * n), robot_cov
+    ).reshape(n, 2)
+    target_pos = world.target_positions + rng.multivariate_normal(
+        np.zeros(2 * m), target_cov
+    ).reshape(m, 2)
+    blocks = np.stack([target_cov[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] for j in range(m)])
+    d = model.target_motion.dim
+    target_mean = np.zeros((m, d))
+    target_mean[:, :2] = target_pos
+    covs = np.zeros((m, d, d))
+    covs[:, :2, :2] = blocks
+    if d == 4:
+        covs[:, 2:, 2:] = _VELOCITY_PRIOR_VAR * np.eye(2)
+    return Belief(robot_mean, robot_cov, target_mean, covs)
+
+
+def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = None) -> RunResult:
+    """Simulate ``scenario`` for its steps; ``progress(t)`` is called after each step."""
+    rng = np.random.default_rng(scenario.seed)
+    model = SystemModel.from_config(scenario.model, scenario.dt)
+    world = World(scenario, model, rng)
+    belief = initial_belief(scenario, model, world, rng)
+    ekf = DecoupledEKF(model)
+    planner = get_planner(scenario.planner)
+    candidates = candidate_inputs(scenario.planner.candidates, _magnitude(scenario))
+    safety = SafetyFilter(scenario.safety, scenario.robots.u_max)
+    comm_range = scenario.safety.comm_range
+
+    history = _History()
+    row0 = {
+        "step": 0,
+        **estimate_metrics(belief, world.robot_positions, world.target_positions, comm_range),
+    }
+    row0.update(
+        lambda2_planned=row0["lambda2_est"],
+        min_dist_planned=row0["min_dist_est"],
+        plan_ms=0.0,
+        safety_ms=0.0,
+        estimate_ms=0.0,
+        qp_status="",
+        qp_mode="",
+        qp_scale=1.0,
+        qp_slack=0.0,
+        qp_active="",
+    )
+    history.record(world, belief, row0)
+
+    for t in range(1, scenario.steps + 1):
+        problem = PlanningProblem(belief, model, scenario.planner, candidates, scenario.seed)
+        plan = planner.plan(problem, rng)
+        safe = safety.filter(belief.robot_mean, belief.robot_cov, plan.controls)
+        planned = belief.robot_mean + safe.u
+
+        world.step(safe.u, rng)
+        z = world.measure(rng)
+        start = time.perf_counter()
+        belief = ekf.update(ekf.predict(belief, safe.u), z)
+        estimate_ms = 1e3 * (time.perf_counter() - start)
+
+        row = {
+            "step": t,
+            **estimate_metrics(belief, world.robot_positions, world.target_positions, comm_range),
+        }
+        row.update(planned_metrics(planned, comm_range))
+        row.update(
+            plan_ms=plan.time_ms,
+            safety_ms=safe.time_ms,
+            estimate_ms=estimate_ms,
+            qp_status=safe.status.value,
+            qp_mode=safe.mode.value,
+            qp_scale=safe.scale,
+            qp_slack=safe.slack_max,
+            qp_active=";".join(safe.active),
+        )
+        history.record(world, belief, row, plan.controls, safe.u)
+        if progress is not None:
+            progress(t)
+    extras = getattr(world.robots, "metrics", lambda: {})()
+    return history.result(scenario, extras)
+
+
+def _magnitude(scenario: Scenario) -> float:
+    configured = scenario.planner.candidates.magnitude
+    return scenario.robots.u_max if configured is None else configured
+
+
+class _History:
+    """Accumulates the per-step arrays of a run."""
+
+    def __init__(self):
+        self.lists: dict[str, list] = {
+            k: []
+            for k in (
+                "true_robots",
+                "est_robots",
+                "robot_cov",
+                "true_targets",
+                "est_targets",
+                "target_cov",
+                "u_des",
+                "u",
+            )
+        }
+        self.metrics: list[dict] = []
+
+    def record(self, world, belief, row, u_des=None, u=None):
+        self.lists["true_robots"].append(world.robot_positions.copy())
+        self.lists["true_targets"].append(world.target_positions.copy())
+        self.lists["est_robots"].append(belief.robot_mean)
+        self.lists["robot_cov"].append(belief.robot_cov)
+        self.lists["est_targets"].append(belief.target_mean)
+        self.lists["target_cov"].append(belief.target_cov)
+        if u_des is not None:
+            self.lists["u_des"].append(u_des)
+            self.lists["u"].append(u)
+        self.metrics.append(row)
+
+    def result(self, scenario, extras) -> RunResult:
+        n = self.lists["true_robots"][0].shape[0]
+        arrays = {k: (np.stack(v) if v else np.zeros((0, n, 2))) for k, v in self.lists.items()}
+        return RunResult(scenario=scenario, metrics=self.metrics, backend_metrics=extras, **arrays)

@@ -1,0 +1,56 @@
+"""Per-step metrics of a run (DESIGN section 4, metrics.csv)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safetrack.estimation.belief import Belief
+from safetrack.safety.connectivity import algebraic_connectivity, min_distance
+
+COLUMNS = (
+    "step",
+    "sq_err_robots",
+    "sq_err_targets",
+    "trace_robots",
+    "trace_targets",
+    "lambda2_planned",
+    "lambda2_est",
+    "lambda2_true",
+    "min_dist_planned",
+    "min_dist_est",
+    "min_dist_true",
+    "plan_ms",
+    "safety_ms",
+    "estimate_ms",
+    "qp_status",
+    "qp_mode",
+    "qp_scale",
+    "qp_slack",
+    "qp_active",
+)
+
+# Columns that measure wall time and so differ between otherwise identical runs.
+TIMING_COLUMNS = ("plan_ms", "safety_ms", "estimate_ms")
+
+
+def estimate_metrics(
+    belief: Belief, true_robots: np.ndarray, true_targets: np.ndarray, comm_range: float
+) -> dict:
+    """Errors, traces and the estimated/true graph of one step (nominal graph, m = 0)."""
+    return {
+        "sq_err_robots": float(np.sum((belief.robot_mean - true_robots) ** 2)),
+        "sq_err_targets": float(np.sum((belief.target_positions - true_targets) ** 2)),
+        "trace_robots": float(np.trace(belief.robot_cov)),
+        "trace_targets": float(np.trace(belief.target_position_cov, axis1=1, axis2=2).sum()),
+        "lambda2_est": algebraic_connectivity(belief.robot_mean, comm_range),
+        "lambda2_true": algebraic_connectivity(true_robots, comm_range),
+        "min_dist_est": min_distance(belief.robot_mean),
+        "min_dist_true": min_distance(true_robots),
+    }
+
+
+def planned_metrics(planned: np.ndarray, comm_range: float) -> dict:
+    return {
+        "lambda2_planned": algebraic_connectivity(planned, comm_range),
+        "min_dist_planned": min_distance(planned),
+    }

@@ -1,0 +1,85 @@
+"""The true world: robots (through a backend), targets on their scenario trajectories,
+and the measurements drawn from the true states."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safetrack.config import Scenario, TargetMotionConfig, layout_positions
+from safetrack.models import SystemModel
+from safetrack.models.measurements import Measurements, draw_measurements
+
+
+class TargetTrajectories:
+    """True target motion, one step at a time.
+
+    - ``constant_velocity``: p += v (m per step);
+    - ``waypoints``: move at ``speed`` towards the next waypoint of the target's route,
+      cycling through the route;
+    - ``random_walk``: p += N(0, std^2 I), drawn from the scenario's Generator.
+    """
+
+    def __init__(self, positions: np.ndarray, motion: TargetMotionConfig):
+        self.positions = np.array(positions, dtype=float)
+        self.motion = motion
+        self.next_waypoint = np.zeros(len(self.positions), dtype=int)
+
+    def advance(self, rng: np.random.Generator) -> np.ndarray:
+        motion = self.motion
+        if motion.kind == "constant_velocity":
+            self.positions = self.positions + np.asarray(motion.velocities, dtype=float)
+        elif motion.kind == "random_walk":
+            self.positions = self.positions + motion.std * rng.standard_normal(self.positions.shape)
+        else:
+            for j, route in enumerate(motion.waypoints):
+                self.positions[j] = self._towards(j, np.asarray(route, dtype=float))
+        return self.positions
+
+    def _towards(self, j: int, route: np.ndarray) -> np.ndarray:
+        position, budget = self.positions[j].copy(), self.motion.speed
+        for _ in range(len(route)):  # may pass several close waypoints in one step
+            goal = route[self.next_waypoint[j] % len(route)]
+            gap = np.linalg.norm(goal - position)
+            if gap > budget:
+                return position + budget * (goal - position) / gap
+            position, budget = goal.copy(), budget - gap
+            self.next_waypoint[j] = (self.next_waypoint[j] + 1) % len(route)
+        return position
+
+
+class World:
+    """Truth for one run. Random draws, in this order each step: the robots' process noise
+    (inside the backend), the targets' motion noise, the measurements."""
+
+    def __init__(self, scenario: Scenario, model: SystemModel, rng: np.random.Generator):
+        self.model = model
+        robots = layout_positions(scenario.robots.initial, rng)
+        targets = layout_positions(scenario.targets.initial, rng)
+        self.robots = make_backend(scenario, robots, model)
+        self.targets = TargetTrajectories(targets, scenario.targets.motion)
+
+    @property
+    def robot_positions(self) -> np.ndarray:
+        return self.robots.positions
+
+    @property
+    def target_positions(self) -> np.ndarray:
+        return self.targets.positions
+
+    def step(self, u: np.ndarray, rng: np.random.Generator) -> None:
+        self.robots.advance(u, rng)
+        self.targets.advance(rng)
+
+    def measure(self, rng: np.random.Generator) -> Measurements:
+        return draw_measurements(self.model, self.robot_positions, self.target_positions, rng)
+
+
+def make_backend(scenario: Scenario, positions: np.ndarray, model: SystemModel):
+    """The robot backend the scenario names; each has ``positions`` and ``advance(u, rng)``."""
+    if scenario.backend == "quadrotor":
+        from safetrack.sim.quadrotor import QuadrotorRobots
+
+        return QuadrotorRobots(positions, scenario)
+    from safetrack.sim.kinematic import KinematicRobots
+
+    return KinematicRobots(positions, np.sqrt(model.robot_process_var), scenario.dt)
