@@ -11,7 +11,7 @@ $(PY):
 
 demo: $(PY)
 	$(PIP) -e .
-	$(VENV)/bin/safetrack plan examples/plan-n4m4.json --figure results/plan-n4m4/plan.png
+	$(VENV)/bin/safetrack run paper-n5m5
 
 test: $(PY)
 	$(PIP) -e '.[all,dev]'

@@ -9,6 +9,7 @@ import argparse
 import json
 import sys
 import traceback
+from pathlib import Path
 
 import numpy as np
 
@@ -33,6 +34,73 @@ def _plan(args: argparse.Namespace) -> int:
 
         plot_plan(problem, result, args.figure)
     print(json.dumps(result.to_json(), indent=1))
+    return 0
+
+
+def _progress(total: int, quiet: bool, description: str):
+    """A tqdm bar on a terminal (stderr), nothing otherwise; returns (update, close)."""
+    if quiet or not sys.stderr.isatty():
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=description, unit="step", leave=False)
+    return (lambda t: bar.update(1)), bar.close
+
+
+def _run(args: argparse.Namespace) -> int:
+    from safetrack.config import load_scenario
+    from safetrack.sim.loop import run_scenario
+    from safetrack.sim.output import write_run
+
+    scenario = load_scenario(
+        args.scenario, seed=args.seed, steps=args.steps, planner=args.planner, backend=args.backend
+    )
+    out = Path(args.out) if args.out else Path("results") / scenario.name
+    update, close = _progress(scenario.steps, args.quiet, scenario.name)
+    try:
+        result = run_scenario(scenario, progress=update)
+    finally:
+        close()
+    write_run(result, out, animation=not args.no_animation)
+    if not args.quiet:
+        summary = json.loads((out / "summary.json").read_text())
+        print(
+            f"{scenario.name}: {scenario.steps} steps -> {out}/  final squared error robots "
+            f"{summary['final']['sq_err_robots']:.3g} m², targets "
+            f"{summary['final']['sq_err_targets']:.3g} m²; min true λ2 "
+            f"{summary['min_lambda2']['true']:.3g}, min true distance "
+            f"{summary['min_distance']['true']:.3g} m; QP {summary['qp']}"
+        )
+    return 0
+
+
+def _scenarios(args: argparse.Namespace) -> int:
+    from safetrack.config import builtin_scenarios
+
+    for name, text in builtin_scenarios().items():
+        first = next((line[2:] for line in text.splitlines() if line.startswith("# ")), "")
+        print(f"{name:14s} {first}")
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    import yaml
+
+    from safetrack.config import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    print(
+        yaml.safe_dump(scenario.model_dump(mode="json"), sort_keys=False, default_flow_style=None),
+        end="",
+    )
+    return 0
+
+
+def _paper(args: argparse.Namespace) -> int:
+    from safetrack.experiments.paper import reproduce
+
+    for line in reproduce(Path(args.out), quiet=args.quiet, animation=not args.no_animation):
+        print(line)
     return 0
 
 
@@ -70,6 +138,38 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--planner", help="override the problem's planner.kind")
     plan.add_argument("--figure", metavar="PNG", help="also draw the decision to this file")
     plan.set_defaults(handler=_plan)
+
+    run = commands.add_parser(
+        "run",
+        help="run the closed loop on a scenario and write its results",
+        description="Run the closed loop (planner -> safety filter -> world -> EKF) and write "
+        "metrics.csv, trajectory.npz, summary.json, figures/ and animation.gif.",
+    )
+    run.add_argument("scenario", metavar="SCENARIO", help="a YAML file or a built-in name")
+    run.add_argument("--out", metavar="DIR", help="output folder (default results/<name>/)")
+    run.add_argument("--seed", type=int, help="override the scenario's seed")
+    run.add_argument("--steps", type=int, help="override the number of steps")
+    run.add_argument("--planner", help="override planner.kind")
+    run.add_argument("--backend", help="override the backend (kinematic, quadrotor)")
+    run.add_argument("--no-animation", action="store_true", help="skip animation.gif")
+    run.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
+    run.set_defaults(handler=_run)
+
+    scenarios = commands.add_parser("scenarios", help="list the built-in scenarios")
+    scenarios.set_defaults(handler=_scenarios)
+    show = commands.add_parser("show", help="print a scenario with every default resolved")
+    show.add_argument("scenario", metavar="SCENARIO", help="a YAML file or a built-in name")
+    show.set_defaults(handler=_show)
+
+    paper = commands.add_parser(
+        "paper",
+        help="reproduce the paper's figures",
+        description="Run the paper's three qualitative settings and render its Fig. 2 grid.",
+    )
+    paper.add_argument("--out", metavar="DIR", default="results/paper", help="output folder")
+    paper.add_argument("--no-animation", action="store_true", help="skip the animations")
+    paper.add_argument("--quiet", action="store_true", help="no progress bars")
+    paper.set_defaults(handler=_paper)
 
     bench = commands.add_parser(
         "bench",

@@ -115,6 +115,10 @@ class SafetyFilter:
         self.u_max = u_max
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
+        # Tighter than the defaults: the slack penalty makes the objective's scale large,
+        # and the defaults then leave errors of ~1e-5 m in u.
+        self.settings.tol_gap_abs = self.settings.tol_gap_rel = 1e-10
+        self.settings.tol_feas = 1e-10
 
     def filter(
         self, positions: np.ndarray, robot_cov: np.ndarray, u_des: np.ndarray

@@ -15,7 +15,7 @@ targets:
   initial_cov: 1000.0
   motion:
     kind: constant_velocity
-    velocities: [[-0.30, 0.25], [-0.25, 0.30], [-0.35, 0.15], [0.30, -0.25], [0.25, -0.30]]
+    velocities: [[-0.20, 0.15], [-0.15, 0.20], [-0.22, 0.08], [0.20, -0.15], [0.15, -0.20]]
 model:
   robot_process_std: 0.1
   target_process_std: 0.5

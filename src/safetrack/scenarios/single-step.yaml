@@ -1,6 +1,6 @@
-# The paper's quantitative setting (its section V-B): N = M robots and targets uniform in
-# a 10 m x 10 m square, P_T0 = 10 I, P_R0 = I, candidate magnitude 1.5 m, no safety
-# constraints. `safetrack compare` draws it per size and trial; as a run it is one step.
+# The paper's quantitative setting (its section V-B), one planning decision.
+# N = M robots and targets uniform in a 10 m x 10 m square, P_T0 = 10 I, P_R0 = I,
+# candidate magnitude 1.5 m, no safety constraints. `safetrack compare` draws it per size and trial; as a run it is one step.
 name: single-step
 seed: 0
 steps: 1

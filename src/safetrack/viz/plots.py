@@ -65,3 +65,150 @@ def plot_plan(problem, result, path: str | Path) -> None:
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
     save(fig, path)
+
+
+# ---------------------------------------------------------------------------------------
+# closed-loop runs (they read RunResult-like data only)
+
+
+def fig2_column(axes, metrics: list[dict], eps: float, d_min: float, title: str = "") -> None:
+    """The paper's Fig. 2 column on four axes: squared error, trace, lambda_2, min distance."""
+    step = np.array([row["step"] for row in metrics])
+    col = lambda key: np.array([row[key] for row in metrics], dtype=float)  # noqa: E731
+    ax_err, ax_trace, ax_l2, ax_dist = axes
+    ax_err.semilogy(step, col("sq_err_robots"), color=ROBOT_COLOR, label="robots")
+    ax_err.semilogy(step, col("sq_err_targets"), color=TARGET_COLOR, label="targets")
+    ax_err.set_ylabel("squared error [m²]")
+    ax_trace.semilogy(step, col("trace_robots"), color=ROBOT_COLOR, label="robots")
+    ax_trace.semilogy(step, col("trace_targets"), color=TARGET_COLOR, label="targets")
+    ax_trace.set_ylabel("trace of covariance [m²]")
+    ax_l2.plot(step, col("lambda2_true"), color="k", label="true")
+    ax_l2.plot(step, col("lambda2_est"), color="tab:green", ls="--", label="estimated")
+    ax_l2.axhline(eps, color="tab:red", lw=0.8, ls=":", label=f"ε = {eps:g}")
+    ax_l2.set_ylabel("λ₂")
+    ax_dist.plot(step, col("min_dist_true"), color="k", label="true")
+    ax_dist.plot(step, col("min_dist_est"), color="tab:green", ls="--", label="estimated")
+    ax_dist.axhline(d_min, color="tab:red", lw=0.8, ls=":", label=f"d_min = {d_min:g} m")
+    ax_dist.set_ylabel("min inter-robot distance [m]")
+    ax_dist.set_xlabel("step")
+    if title:
+        ax_err.set_title(title)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+
+
+def plot_fig2(result, path: str | Path) -> None:
+    fig, axes = plt.subplots(4, 1, figsize=(5, 10), sharex=True)
+    s = result.scenario
+    fig2_column(axes, result.metrics, s.safety.eps, s.safety.d_min, title=s.name)
+    fig.tight_layout()
+    save(fig, path)
+
+
+def plot_fig2_grid(results, path: str | Path) -> None:
+    """The paper's Fig. 2: one column per setting, side by side."""
+    fig, axes = plt.subplots(4, len(results), figsize=(4.2 * len(results), 10), sharex="col")
+    axes = np.atleast_2d(axes).reshape(4, len(results))
+    for k, result in enumerate(results):
+        s = result.scenario
+        n, m = result.true_robots.shape[1], result.true_targets.shape[1]
+        fig2_column(axes[:, k], result.metrics, s.safety.eps, s.safety.d_min, f"N={n}, M={m}")
+    fig.tight_layout()
+    save(fig, path)
+
+
+def draw_map(ax, result, t: int, trail: bool = True) -> None:
+    """Top-down view at step t: trajectories so far, positions, 2-sigma ellipses of the
+    estimates, and the communication edges weighted by a_ij (true positions)."""
+    from safetrack.safety.connectivity import adjacency
+
+    s = result.scenario
+    true_r, true_t = result.true_robots[: t + 1], result.true_targets[: t + 1]
+    A = adjacency(true_r[-1], s.safety.comm_range)
+    n = true_r.shape[1]
+    for i in range(n):
+        for j in range(i + 1, n):
+            if A[i, j] > 0:
+                ax.plot(
+                    *zip(true_r[-1, i], true_r[-1, j], strict=True),
+                    color="tab:green",
+                    lw=0.5 + 2.5 * A[i, j],
+                    alpha=0.25 + 0.6 * A[i, j],
+                    zorder=1,
+                )
+    if trail:
+        for i in range(n):
+            ax.plot(true_r[:, i, 0], true_r[:, i, 1], color=ROBOT_COLOR, lw=1, alpha=0.7)
+            ax.plot(
+                result.est_robots[: t + 1, i, 0],
+                result.est_robots[: t + 1, i, 1],
+                color=ROBOT_COLOR,
+                lw=0.6,
+                ls=":",
+                alpha=0.7,
+            )
+        for j in range(true_t.shape[1]):
+            ax.plot(true_t[:, j, 0], true_t[:, j, 1], color=TARGET_COLOR, lw=1, ls="--", alpha=0.7)
+    for i in range(n):
+        P = result.robot_cov[t][2 * i : 2 * i + 2, 2 * i : 2 * i + 2]
+        ax.add_patch(covariance_ellipse(result.est_robots[t, i], P, color=ROBOT_COLOR, lw=0.8))
+    for j in range(true_t.shape[1]):
+        P = result.target_cov[t][j, :2, :2]
+        ax.add_patch(
+            covariance_ellipse(result.est_targets[t, j, :2], P, color=TARGET_COLOR, lw=0.8)
+        )
+    ax.scatter(
+        true_r[-1, :, 0], true_r[-1, :, 1], color=ROBOT_COLOR, s=40, zorder=3, label="robot (true)"
+    )
+    ax.scatter(
+        result.est_robots[t, :, 0],
+        result.est_robots[t, :, 1],
+        facecolors="none",
+        edgecolors=ROBOT_COLOR,
+        s=40,
+        zorder=3,
+        label="robot (estimate, 2σ)",
+    )
+    ax.scatter(
+        true_t[-1, :, 0],
+        true_t[-1, :, 1],
+        color=TARGET_COLOR,
+        marker="s",
+        s=30,
+        zorder=3,
+        label="target (true)",
+    )
+    ax.scatter(
+        result.est_targets[t, :, 0],
+        result.est_targets[t, :, 1],
+        color=TARGET_COLOR,
+        marker="x",
+        s=30,
+        zorder=3,
+        label="target (estimate, 2σ)",
+    )
+    ax.plot([], [], color="tab:green", lw=2, label="comm. edge (width ∝ a_ij)")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(alpha=0.3)
+
+
+def set_map_limits(ax, result) -> None:
+    """Equal-aspect limits that hold every true position of the run, with a margin."""
+    points = np.concatenate([result.true_robots.reshape(-1, 2), result.true_targets.reshape(-1, 2)])
+    low, high = points.min(axis=0) - 3.0, points.max(axis=0) + 3.0
+    center, half = (low + high) / 2, (high - low).max() / 2
+    ax.set_xlim(center[0] - half, center[0] + half)
+    ax.set_ylim(center[1] - half, center[1] + half)
+    ax.set_aspect("equal", adjustable="box")
+
+
+def plot_map(result, path: str | Path, t: int | None = None) -> None:
+    t = len(result.metrics) - 1 if t is None else t
+    fig, ax = plt.subplots(figsize=(7, 7))
+    draw_map(ax, result, t)
+    set_map_limits(ax, result)
+    ax.set_title(f"{result.scenario.name}: step {t}")
+    ax.legend(fontsize=7, loc="upper right")
+    save(fig, path)

@@ -1,0 +1,90 @@
+"""Writing a run to its folder (DESIGN section 4): metrics.csv, trajectory.npz,
+figures/, animation.gif and, last, summary.json. Every file is written to a temporary
+name and renamed when complete, so an interrupted run leaves nothing that looks finished."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from safetrack.io import atomic_path, write_text
+from safetrack.sim.loop import RunResult
+from safetrack.sim.metrics import COLUMNS
+
+
+def summary(result: RunResult) -> dict:
+    from safetrack import __version__
+
+    after = result.metrics[1:] or result.metrics  # steps after the first update
+    col = lambda key, rows=after: [row[key] for row in rows]  # noqa: E731
+    finite_min = lambda values: float(min(values)) if values else math.nan  # noqa: E731
+    plan_ms = col("plan_ms")
+    statuses = col("qp_status")
+    return {
+        "scenario": result.scenario.model_dump(mode="json"),
+        "seed": result.scenario.seed,
+        "version": __version__,
+        "steps": len(result.metrics) - 1,
+        "final": {
+            key: result.metrics[-1][key]
+            for key in ("sq_err_robots", "sq_err_targets", "trace_robots", "trace_targets")
+        },
+        "min_lambda2": {
+            "planned": finite_min(col("lambda2_planned")),
+            "estimated": finite_min(col("lambda2_est")),
+            "true": finite_min(col("lambda2_true")),
+        },
+        "min_distance": {
+            "planned": finite_min(col("min_dist_planned")),
+            "estimated": finite_min(col("min_dist_est")),
+            "true": finite_min(col("min_dist_true")),
+        },
+        "plan_ms": {"mean": float(np.mean(plan_ms)), "max": float(np.max(plan_ms))},
+        "qp": {status: statuses.count(status) for status in sorted(set(statuses))},
+        "backend": result.backend_metrics.get("summary", {}),
+    }
+
+
+def metrics_csv(rows: list[dict]) -> str:
+    buffer = io.StringIO()
+    columns = list(COLUMNS) + [k for k in rows[0] if k not in COLUMNS]
+    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in row.items()})
+    return buffer.getvalue()
+
+
+def write_run(result: RunResult, out: str | Path, animation: bool = True) -> Path:
+    from safetrack.viz.plots import plot_fig2, plot_map
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "metrics.csv", metrics_csv(result.metrics))
+    with atomic_path(out / "trajectory.npz") as tmp:
+        with open(tmp, "wb") as handle:
+            np.savez_compressed(
+                handle,
+                true_robots=result.true_robots,
+                est_robots=result.est_robots,
+                robot_cov=result.robot_cov,
+                true_targets=result.true_targets,
+                est_targets=result.est_targets,
+                target_cov=result.target_cov,
+                u_des=result.u_des,
+                u=result.u,
+                **{k: v for k, v in result.backend_metrics.items() if k != "summary"},
+            )
+    plot_fig2(result, out / "figures" / "fig2.png")
+    plot_map(result, out / "figures" / "map.png")
+    if animation:
+        from safetrack.viz.animation import animate_map
+
+        animate_map(result, out / "animation.gif")
+    write_text(out / "summary.json", json.dumps(summary(result), indent=1))
+    return out

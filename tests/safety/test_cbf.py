@@ -1,0 +1,139 @@
+"""The CBF-QP safety filter: the exact discrete-time guarantee, recovery, fallbacks."""
+
+import numpy as np
+import pytest
+from problems import random_spd
+
+from safetrack.config import SafetyConfig
+from safetrack.safety.cbf import ConnectivityMode, QPStatus, SafetyFilter, margins
+from safetrack.safety.connectivity import algebraic_connectivity, pairwise_distances
+
+U_MAX = 1.0
+
+
+def random_safe_configuration(rng, config: SafetyConfig):
+    """Positions (N, 2) and a covariance whose margin-inflated constraints all hold."""
+    while True:
+        n = int(rng.integers(2, 8))
+        cov = random_spd(rng, 2 * n, float(rng.choice([0.01, 0.1, 0.5])))
+        m = margins(cov, config.margin_sigmas, config.margin_cap)
+        positions = [np.zeros(2)]
+        while len(positions) < n:
+            anchor = positions[int(rng.integers(len(positions)))]
+            angle = rng.uniform(0, 2 * np.pi)
+            radius = rng.uniform(config.d_min, config.comm_range - 1.0)
+            positions.append(anchor + radius * np.array([np.cos(angle), np.sin(angle)]))
+        positions = np.array(positions)
+        d = pairwise_distances(positions)
+        iu = np.triu_indices(n, 1)
+        if np.all(d[iu] >= config.d_min + m[iu]) and (
+            algebraic_connectivity(positions, config.comm_range, m) >= config.eps
+        ):
+            return positions, cov, m
+
+
+@pytest.mark.parametrize("kappa", [0.0, 2.0])
+@pytest.mark.parametrize("gamma", [1.0, 0.3])
+def test_safe_now_means_planned_safe(kappa, gamma):
+    """DESIGN 2.7: if xhat(t-1) satisfies the constraints, xhat(t-1) + u does too."""
+    config = SafetyConfig(margin_sigmas=kappa, gamma_collision=gamma)
+    safety = SafetyFilter(config, U_MAX)
+    rng = np.random.default_rng(int(10 * kappa + 100 * gamma))
+    for _ in range(150):
+        positions, cov, m = random_safe_configuration(rng, config)
+        n = positions.shape[0]
+        u_des = rng.uniform(-2.0, 2.0, (n, 2))
+        result = safety.filter(positions, cov, u_des)
+        assert result.status is QPStatus.SOLVED
+        assert result.mode is ConnectivityMode.PESSIMISTIC
+        assert np.all(np.linalg.norm(result.u, axis=1) <= U_MAX * (1 + 1e-7))
+        planned = positions + result.u
+        d_planned, d_now = pairwise_distances(planned), pairwise_distances(positions)
+        iu = np.triu_indices(n, 1)
+        h_now = d_now[iu] ** 2 - (config.d_min + m[iu]) ** 2
+        h_planned = d_planned[iu] ** 2 - (config.d_min + m[iu]) ** 2
+        assert np.all(h_planned >= (1 - gamma) * h_now - 1e-6)
+        assert np.all(d_planned[iu] >= config.d_min + m[iu] - 1e-6)
+        lambda2 = algebraic_connectivity(planned, config.comm_range, m)
+        assert lambda2 >= config.eps - 1e-12
+        assert result.lambda2 == pytest.approx(lambda2)
+
+
+def test_a_safe_desired_input_passes_unchanged():
+    safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), U_MAX)
+    positions = np.array([[0.0, 0.0], [5.0, 0.0], [2.5, 4.0]])
+    u_des = np.array([[0.1, 0.0], [0.0, 0.1], [-0.1, 0.0]])
+    result = safety.filter(positions, 0.01 * np.eye(6), u_des)
+    np.testing.assert_allclose(result.u, u_des, atol=1e-6)
+    assert result.status is QPStatus.SOLVED and result.scale == 1.0
+
+
+def test_speed_limit_projects_onto_the_disc():
+    safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), U_MAX)
+    positions = np.array([[0.0, 0.0], [5.0, 0.0]])
+    result = safety.filter(positions, 0.01 * np.eye(4), np.array([[0.0, 3.0], [0.0, -3.0]]))
+    # On the cone's boundary a solver tolerance e in |u| allows sqrt(e) across it.
+    np.testing.assert_allclose(result.u, [[0.0, 1.0], [0.0, -1.0]], atol=1e-5)
+    assert "speed(0)" in result.active and "speed(1)" in result.active
+
+
+def test_recovery_from_a_collision_pushes_apart():
+    safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), U_MAX)
+    positions = np.array([[0.0, 0.0], [2.0, 0.0]])  # closer than d_min = 3
+    result = safety.filter(positions, 0.01 * np.eye(4), np.zeros((2, 2)))
+    assert np.linalg.norm(np.diff(positions + result.u, axis=0)) > 2.0 + 1.0
+
+
+def test_disconnected_pessimistic_graph_recovers_on_the_nominal_one():
+    config = SafetyConfig(margin_sigmas=2.0, margin_cap=1.0)
+    safety = SafetyFilter(config, U_MAX)
+    positions = np.array([[0.0, 0.0], [9.5, 0.0]])  # inside r_c = 10, but not with margins
+    result = safety.filter(positions, np.eye(4), np.array([[-1.0, 0.0], [1.0, 0.0]]))
+    assert result.mode is ConnectivityMode.NOMINAL
+    before = algebraic_connectivity(positions, config.comm_range)
+    assert algebraic_connectivity(positions + result.u, config.comm_range) >= before
+
+
+def test_disconnected_team_draws_the_closest_pair_together():
+    safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), U_MAX)
+    positions = np.array([[0.0, 0.0], [4.0, 0.0], [20.0, 0.0], [24.0, 0.0]])
+    result = safety.filter(positions, 0.01 * np.eye(8), np.zeros((4, 2)))
+    assert result.mode is ConnectivityMode.RECONNECT
+    assert "reconnect(1,2)" in result.active
+    gap = lambda p: p[2, 0] - p[1, 0]  # noqa: E731
+    assert gap(positions + result.u) < gap(positions) - 1.0
+
+
+def test_infeasible_rows_are_relaxed_not_fatal():
+    # Three robots piled together: the collision rows cannot all hold within u_max.
+    safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), 0.1)
+    positions = np.array([[0.0, 0.0], [0.5, 0.0], [0.25, 0.4]])
+    result = safety.filter(positions, 0.01 * np.eye(6), np.zeros((3, 2)))
+    assert result.status is QPStatus.RELAXED and result.slack_max > 0
+    assert np.all(np.isfinite(result.u))
+
+
+def test_a_failed_solve_falls_back_to_zero_input():
+    safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), U_MAX)
+    positions = np.array([[0.0, 0.0], [5.0, 0.0]])
+    result = safety.filter(positions, 0.01 * np.eye(4), np.full((2, 2), np.nan))
+    assert result.status is QPStatus.FALLBACK
+    np.testing.assert_array_equal(result.u, np.zeros((2, 2)))
+
+
+def test_disabled_filter_passes_u_des():
+    safety = SafetyFilter(SafetyConfig(enabled=False), U_MAX)
+    u_des = np.array([[3.0, 0.0]])
+    result = safety.filter(np.zeros((1, 2)), np.eye(2), u_des)
+    assert result.status is QPStatus.DISABLED
+    np.testing.assert_array_equal(result.u, u_des)
+
+
+def test_margins_from_the_covariance():
+    # Independent robots, isotropic 0.25 each: Cov(p_i - p_j) = 0.5 I, s = sqrt(0.5).
+    m = margins(0.25 * np.eye(4), kappa=2.0, cap=10.0)
+    assert m[0, 1] == pytest.approx(2 * np.sqrt(0.5)) and m[0, 0] == 0.0
+    # Perfectly correlated robots: the difference is certain.
+    cov = np.kron(np.ones((2, 2)), 0.25 * np.eye(2))
+    assert margins(cov + 1e-12 * np.eye(4), 2.0, 10.0)[0, 1] == pytest.approx(0.0, abs=1e-5)
+    assert margins(100 * np.eye(4), 2.0, 1.0)[0, 1] == 1.0  # capped
