@@ -35,8 +35,10 @@ from safetrack.estimation.belief import Belief
 from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements
 
-# An iterated update stops early once the iterate moves less than this (m).
-_ITERATION_TOLERANCE = 1e-8
+# An iterated update stops early once a step moves the iterate less than this many
+# posterior standard deviations (Mahalanobis): statistically nothing, and with the
+# softened Jacobian's linear convergence near the optimum it saves most iterations.
+_ITERATION_TOLERANCE = 1e-2
 # A step shorter than this many posterior standard deviations (Mahalanobis) is taken in
 # full: the linearisation holds there, and near the optimum the softened Jacobian's
 # Gauss-Newton direction is slightly inexact, so a cost test would only make it creep.
@@ -106,15 +108,17 @@ def iterated_update(
         x, P = linear_update(prior_x, prior_P, innovation, H, var)
         if prior_information is None:
             return x, P
-        x = _damped(x_lin, x - x_lin, P, prior_x, prior_information, residual, var)
-        converged = np.max(np.abs(x - x_lin)) < _ITERATION_TOLERANCE
+        step = x - x_lin
+        mahalanobis2 = np.einsum("bi,bi->b", step, np.linalg.solve(P, step[..., None])[..., 0])
+        x = _damped(x_lin, step, mahalanobis2, prior_x, prior_information, residual, var)
+        converged = np.all(mahalanobis2 < _ITERATION_TOLERANCE**2)
         x_lin = x
         if converged:
             break
     return x_lin, P
 
 
-def _damped(x0, step, P, prior_x, prior_information, residual, var):
+def _damped(x0, step, mahalanobis2, prior_x, prior_information, residual, var):
     """x0 + alpha * step per batch row: the full step if it is short (within
     ``_TRUSTED_STEP`` posterior standard deviations) or does not increase the MAP cost
     (variances held at the linearisation point), else the first of alpha = 1/2, 1/4, ...
@@ -128,7 +132,6 @@ def _damped(x0, step, P, prior_x, prior_information, residual, var):
         return np.einsum("bi,bij,bj->b", e, prior_information, e) + np.sum(r * r / var, -1)
 
     alpha = np.ones(x0.shape[0])
-    mahalanobis2 = np.einsum("bi,bi->b", step, np.linalg.solve(P, step[..., None])[..., 0])
     if np.all(mahalanobis2 <= _TRUSTED_STEP**2):
         return x0 + step
     c0 = cost(x0)

@@ -97,6 +97,30 @@ def bench_greedy_gap(n_problems: int = 200) -> dict:
     }
 
 
+def bench_loop(names=("paper-n4m5", "paper-n5m5", "paper-n6m5")) -> list[dict]:
+    """Median wall time per loop step, split into plan / safety / estimate."""
+    from safetrack.config import load_scenario
+    from safetrack.sim.loop import run_scenario
+
+    rows = []
+    for name in names:
+        metrics = run_scenario(load_scenario(name)).metrics[1:]
+        row = {"section": "loop", "scenario": name, "steps": len(metrics)}
+        for part in ("plan_ms", "safety_ms", "estimate_ms"):
+            row[part] = float(np.median([m[part] for m in metrics]))
+        rows.append(row)
+    return rows
+
+
+def bench_safety(episodes: int = 200, steps: int = 30) -> list[dict]:
+    """Random closed-loop episodes with margins on (kappa = 2) and off (kappa = 0)."""
+    from safetrack.experiments.episodes import safety_statistics
+
+    return [
+        {"section": "safety", **safety_statistics(episodes, steps, kappa)} for kappa in (2.0, 0.0)
+    ]
+
+
 def format_rows(rows: list[dict]) -> str:
     lines = []
     for row in rows:
@@ -113,6 +137,22 @@ def format_rows(rows: list[dict]) -> str:
                 f"mean {row['mean_ratio']:.5f}, worst {row['worst_ratio']:.5f}, "
                 f"optimal in {100 * row['optimal_fraction']:.1f} %"
             )
+        elif row["section"] == "loop":
+            lines.append(
+                f"loop {row['scenario']:11s} median per step: plan {row['plan_ms']:.2f} ms, "
+                f"safety {row['safety_ms']:.2f} ms, estimate {row['estimate_ms']:.2f} ms"
+            )
+        elif row["section"] == "safety":
+            steps = row["steps"]
+            lines.append(
+                f"safety kappa={row['kappa']:g}: {row['episodes']} episodes, {steps} steps; "
+                f"current estimate safe in {row['safe_now']} steps, planned violations there "
+                f"{row['covered_violations']}; estimate broke d_min or lambda2>0 in "
+                f"{row['est_violations']} steps ({100 * row['est_violations'] / steps:.1f} %), "
+                f"truth in {row['true_violations']} ({100 * row['true_violations'] / steps:.1f} %); "
+                f"min true distance after step 3: {row['min_true_distance_after_3']:.2f} m; "
+                f"NaN steps {row['nan']}"
+            )
     return "\n".join(lines)
 
 
@@ -121,6 +161,10 @@ SECTIONS = {
         sizes=(10,) if quick else (10, 50), repeats=5 if quick else 30
     ),
     "gap": lambda quick: [bench_greedy_gap(20 if quick else 200)],
+    "loop": lambda quick: bench_loop(
+        ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5")
+    ),
+    "safety": lambda quick: bench_safety(10 if quick else 200, 10 if quick else 30),
 }
 
 

@@ -226,30 +226,30 @@ class SafetyFilter:
         ]
         r = len(keep)
         n_robots = n2 // 2
-        P = sparse.block_diag([sparse.identity(n2), sparse.csc_matrix((r, r))], format="csc")
-        q = np.concatenate([-u_des.ravel(), np.full(r, SLACK_PENALTY)])
         G = np.array([a for a, _, _ in keep]).reshape(r, n2)
         h = np.array([c for _, c, _ in keep])
-        # a . u + s >= c  <=>  -a . u - s <= -c ;  s >= 0 ;  |u_i| <= u_max
-        A_rows = [sparse.hstack([sparse.csc_matrix(-G), -sparse.identity(r)])] if r else []
-        b_parts = [-h] if r else []
-        cones = [clarabel.NonnegativeConeT(r)] if r else []
-        if r:
-            A_rows.append(sparse.hstack([sparse.csc_matrix((r, n2)), -sparse.identity(r)]))
-            b_parts.append(np.zeros(r))
-            cones.append(clarabel.NonnegativeConeT(r))
-        for i in range(n_robots):
-            E = sparse.lil_matrix((3, n2 + r))
-            E[1, 2 * i], E[2, 2 * i + 1] = -1.0, -1.0
-            A_rows.append(E)
-            b_parts.append(np.array([self.u_max, 0.0, 0.0]))
-            cones.append(clarabel.SecondOrderConeT(3))
-        A = sparse.vstack(A_rows, format="csc")
-        b = np.concatenate(b_parts)
+        # Variables x = (u, s). Rows, each "b - A x in cone":
+        #   a . u + s >= c  ->  -a . u - s <= -c   (nonnegative cone)
+        #   s >= 0                                  (nonnegative cone)
+        #   (u_max, u_i)                            (second-order cone, one per robot)
+        A = np.zeros((2 * r + 3 * n_robots, n2 + r))
+        A[:r, :n2] = -G
+        A[:r, n2:] = -np.eye(r)
+        A[r : 2 * r, n2:] = -np.eye(r)
+        soc = 2 * r + 3 * np.arange(n_robots)
+        A[soc + 1, 2 * np.arange(n_robots)] = -1.0
+        A[soc + 2, 2 * np.arange(n_robots) + 1] = -1.0
+        b = np.zeros(A.shape[0])
+        b[:r] = -h
+        b[soc] = self.u_max
+        cones = [clarabel.NonnegativeConeT(2 * r)] if r else []
+        cones += [clarabel.SecondOrderConeT(3)] * n_robots
+        P = sparse.diags(np.concatenate([np.ones(n2), np.zeros(r)]), format="csc")
+        P.eliminate_zeros()
+        q = np.concatenate([-u_des.ravel(), np.full(r, SLACK_PENALTY)])
+        A = sparse.csc_matrix(A)
         try:
-            solver = clarabel.DefaultSolver(
-                sparse.triu(P, format="csc"), q, A, b, cones, self.settings
-            )
+            solver = clarabel.DefaultSolver(P, q, A, b, cones, self.settings)
             solution = solver.solve()
             ok = solution.status in (
                 clarabel.SolverStatus.Solved,

@@ -48,7 +48,8 @@ def adjacency(
     """Weighted adjacency A (N, N) at distances d_ij + margins_ij."""
     d = pairwise_distances(positions) + margins
     sigma = comm_range**4 / np.log(2.0)
-    a = np.where(d <= comm_range, np.expm1((comm_range**2 - d**2) ** 2 / sigma), 0.0)
+    inside = np.minimum(d, comm_range)  # keeps exp finite where the weight is 0 anyway
+    a = np.where(d <= comm_range, np.expm1((comm_range**2 - inside**2) ** 2 / sigma), 0.0)
     np.fill_diagonal(a, 0.0)
     return a
 
@@ -80,7 +81,7 @@ def connectivity(
     d_inflated = d + margins
     sigma = comm_range**4 / np.log(2.0)
     inside = (d_inflated <= comm_range) & (d > 0)
-    g = (comm_range**2 - d_inflated**2) ** 2 / sigma
+    g = (comm_range**2 - np.minimum(d_inflated, comm_range) ** 2) ** 2 / sigma
     da_dd = np.where(
         inside, -4.0 * d_inflated * (comm_range**2 - d_inflated**2) * np.exp(g) / sigma, 0.0
     )

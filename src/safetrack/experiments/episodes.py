@@ -1,0 +1,90 @@
+"""Random closed-loop episodes: how often the safety guarantee's assumptions hold, and how
+often the estimated and the true team break the constraints it cannot cover."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safetrack.config import Scenario, validate
+from safetrack.safety.cbf import margins
+from safetrack.safety.connectivity import algebraic_connectivity, pairwise_distances
+from safetrack.sim.loop import RunResult, run_scenario
+
+
+def random_episode(seed: int, steps: int, kappa: float) -> Scenario:
+    """A random team (N = 3..6, connected and collision-free at the start) tracking M = 2..5
+    targets that drive off in random directions, slower than the robots."""
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(3, 7)), int(rng.integers(2, 6))
+    positions = [np.zeros(2)]
+    while len(positions) < n:
+        anchor = positions[int(rng.integers(len(positions)))]
+        angle = rng.uniform(0, 2 * np.pi)
+        candidate = anchor + rng.uniform(3.5, 7.0) * np.array([np.cos(angle), np.sin(angle)])
+        if min(np.linalg.norm(candidate - p) for p in positions) >= 3.5:
+            positions.append(candidate)
+    heading = rng.uniform(0, 2 * np.pi, m)
+    speed = rng.uniform(0.1, 0.4, m)
+    data = {
+        "name": f"episode-{seed}",
+        "seed": seed,
+        "steps": steps,
+        "robots": {"initial": np.array(positions).tolist(), "initial_cov": 25.0},
+        "targets": {
+            "initial": rng.uniform(-3, 3, (m, 2)).tolist(),
+            "motion": {
+                "kind": "constant_velocity",
+                "velocities": (
+                    speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], -1)
+                ).tolist(),
+            },
+        },
+        "safety": {"margin_sigmas": kappa},
+    }
+    return validate(Scenario, data, f"episode {seed}")
+
+
+def episode_violations(result: RunResult) -> dict:
+    """Per step t >= 1: did the current estimate satisfy the filter's constraints, did the
+    planned configuration, and did the posterior estimate and the truth keep
+    min distance >= d_min and lambda_2 > 0 (the nominal graph)?"""
+    cfg = result.scenario.safety
+    counts = dict.fromkeys(
+        ("steps", "safe_now", "covered_violations", "est_violations", "true_violations", "nan"), 0
+    )
+    for t in range(1, len(result.metrics)):
+        positions, cov, u = result.est_robots[t - 1], result.robot_cov[t - 1], result.u[t - 1]
+        m = margins(cov, cfg.margin_sigmas, cfg.margin_cap)
+        counts["steps"] += 1
+        if not np.all(np.isfinite(result.est_robots[t])):
+            counts["nan"] += 1
+        if _satisfied(positions, m, cfg):
+            counts["safe_now"] += 1
+            counts["covered_violations"] += not _satisfied(positions + u, m, cfg, tol=1e-6)
+        row = result.metrics[t]
+        counts["est_violations"] += row["min_dist_est"] < cfg.d_min or row["lambda2_est"] <= 0
+        counts["true_violations"] += row["min_dist_true"] < cfg.d_min or row["lambda2_true"] <= 0
+    return counts
+
+
+def _satisfied(positions, m, cfg, tol: float = 0.0) -> bool:
+    n = positions.shape[0]
+    iu = np.triu_indices(n, 1)
+    clear = np.all(pairwise_distances(positions)[iu] >= cfg.d_min + m[iu] - tol)
+    return bool(clear and algebraic_connectivity(positions, cfg.comm_range, m) >= cfg.eps - tol)
+
+
+def safety_statistics(episodes: int, steps: int, kappa: float, first_seed: int = 0) -> dict:
+    """Totals over ``episodes`` random episodes, plus min true distance after step 3."""
+    totals: dict = {}
+    worst_true_distance = np.inf
+    for seed in range(first_seed, first_seed + episodes):
+        result = run_scenario(random_episode(seed, steps, kappa))
+        for key, value in episode_violations(result).items():
+            totals[key] = totals.get(key, 0) + value
+        worst_true_distance = min(
+            worst_true_distance, *(row["min_dist_true"] for row in result.metrics[3:])
+        )
+        del result
+    totals.update(episodes=episodes, kappa=kappa, min_true_distance_after_3=worst_true_distance)
+    return totals

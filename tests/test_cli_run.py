@@ -1,0 +1,123 @@
+"""`safetrack run`, `scenarios`, `show`: outputs, and bad scenarios (one line, exit 2,
+nothing written)."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from safetrack.cli import main
+from safetrack.config import builtin_scenarios
+
+BASE = yaml.safe_load(builtin_scenarios()["paper-n4m5"])
+
+
+def write(tmp_path, data, name="s.yaml"):
+    path = tmp_path / name
+    path.write_text(data if isinstance(data, str) else yaml.safe_dump(data))
+    return path
+
+
+def test_run_writes_every_output(capsys, tmp_path):
+    out = tmp_path / "out"
+    code = main(["run", "paper-n4m5", "--steps", "4", "--out", str(out), "--quiet"])
+    assert code == 0
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [int(r["step"]) for r in rows] == [0, 1, 2, 3, 4]
+    assert rows[0]["lambda2_planned"] == rows[0]["lambda2_est"]  # row 0: planned = estimated
+    data = np.load(out / "trajectory.npz")
+    assert data["true_robots"].shape == (5, 4, 2) and data["u"].shape == (4, 4, 2)
+    assert data["target_cov"].shape == (5, 5, 2, 2)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seed"] == 0 and summary["scenario"]["steps"] == 4
+    assert summary["scenario"]["model"]["gps_std"] == 1.0  # defaults resolved
+    for figure in ("figures/fig2.png", "figures/map.png", "animation.gif"):
+        assert (out / figure).stat().st_size > 1000
+    assert not list(out.rglob(".*partial*"))
+
+
+def test_run_overrides(capsys, tmp_path):
+    out = tmp_path / "o"
+    args = ["run", "paper-n4m5", "--steps", "2", "--seed", "3", "--planner", "random"]
+    assert main([*args, "--out", str(out), "--no-animation", "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seed"] == 3 and summary["scenario"]["planner"]["kind"] == "random"
+    assert not (out / "animation.gif").exists()
+
+
+def test_scenarios_and_show(capsys):
+    assert main(["scenarios"]) == 0
+    listed = capsys.readouterr().out
+    for name in ("paper-n4m5", "paper-n5m5", "paper-n6m5", "single-step"):
+        assert name in listed
+    assert main(["show", "paper-n5m5"]) == 0
+    shown = yaml.safe_load(capsys.readouterr().out)
+    assert shown["safety"]["comm_range"] == 10.0 and shown["model"]["ekf_iterations"] >= 1
+
+
+def mutate(path, value):
+    data = json.loads(json.dumps(BASE))
+    *parents, last = path
+    node = data
+    for key in parents:
+        node = node[key]
+    node[last] = value
+    return data
+
+
+BAD = [
+    ("yaml", "robots: [unclosed", "not valid YAML"),
+    ("not-a-mapping", "- 1\n- 2\n", "a scenario must be a mapping"),
+    ("unknown-key", mutate(("safety", "dmin"), 3.0), "safety.dmin: unknown key"),
+    ("wrong-type", mutate(("steps",), "fifty"), "steps: Input should be a valid integer"),
+    ("negative-steps", mutate(("steps",), -5), "steps: Input should be greater than or equal to 1"),
+    (
+        "nan",
+        "steps: 5\nrobots: {initial: [[0, 0]], u_max: .nan}\ntargets: {initial: [[1, 1]]}\n",
+        "robots.u_max: Input should be a finite number",
+    ),
+    (
+        "negative-std",
+        mutate(("model", "gps_std"), -1.0),
+        "model.gps_std: Input should be greater than 0",
+    ),
+    (
+        "collide",
+        mutate(("robots", "initial"), [[0, 0], [1, 0]]),
+        "robots.initial: robots start 1 m apart, closer than safety.d_min = 3",
+    ),
+    (
+        "disconnected",
+        mutate(("robots", "initial"), [[0, 0], [50, 0]]),
+        "robots.initial: the initial team is disconnected",
+    ),
+    (
+        "velocities",
+        mutate(("targets", "motion", "velocities"), [[0, 0]]),
+        "targets.motion.velocities: must be 5 [vx, vy] pairs",
+    ),
+    (
+        "cov",
+        mutate(("robots", "initial_cov"), [[1, 2], [2, 1]]),
+        "robots.initial_cov: must be positive definite",
+    ),
+    ("planner", mutate(("planner", "kind"), "magic"), "planner.kind: unknown planner"),
+]
+
+
+@pytest.mark.parametrize(("case", "data", "message"), BAD, ids=[b[0] for b in BAD])
+def test_bad_scenario_is_one_line_exit_2_nothing_written(capsys, tmp_path, case, data, message):
+    out = tmp_path / "out"
+    code = main(["run", str(write(tmp_path, data)), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert message in err, err
+    assert not out.exists()
+
+
+def test_missing_scenario_file(capsys, tmp_path):
+    assert main(["run", str(tmp_path / "nope.yaml"), "--out", str(tmp_path / "o")]) == 2
+    assert "no such file or built-in scenario" in capsys.readouterr().err
