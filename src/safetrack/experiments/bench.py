@@ -144,12 +144,13 @@ def format_rows(rows: list[dict]) -> str:
             )
         elif row["section"] == "safety":
             steps = row["steps"]
+            share = {k: 100 * row[k] / steps for k in ("est_violations", "true_violations")}
             lines.append(
                 f"safety kappa={row['kappa']:g}: {row['episodes']} episodes, {steps} steps; "
                 f"current estimate safe in {row['safe_now']} steps, planned violations there "
                 f"{row['covered_violations']}; estimate broke d_min or lambda2>0 in "
-                f"{row['est_violations']} steps ({100 * row['est_violations'] / steps:.1f} %), "
-                f"truth in {row['true_violations']} ({100 * row['true_violations'] / steps:.1f} %); "
+                f"{row['est_violations']} steps ({share['est_violations']:.1f} %), "
+                f"truth in {row['true_violations']} ({share['true_violations']:.1f} %); "
                 f"min true distance after step 3: {row['min_true_distance_after_3']:.2f} m; "
                 f"NaN steps {row['nan']}"
             )
