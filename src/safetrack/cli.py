@@ -104,6 +104,43 @@ def _paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def _compare(args: argparse.Namespace) -> int:
+    from safetrack.experiments.compare import compare, parse_sizes, summary_table
+    from safetrack.experiments.executors import make_executor
+    from safetrack.io import write_text
+    from safetrack.viz.plots import plot_comparison
+
+    sizes = parse_sizes(args.sizes)
+    planners = [p for p in args.planners.split(",") if p]
+    executor = make_executor(args.executor, args.workers, args.scheduler)
+    out = Path(args.out)
+    rows = compare(out, sizes, args.trials, planners, executor, progress=_counter(args.quiet))
+    table = summary_table(rows)
+    write_text(out / "summary.md", table + "\n")
+    plot_comparison(rows, out / "figures" / "fig3.png")
+    if not args.quiet:
+        print(table)
+        print(f"rows: {out / 'comparison.csv'}; figure: {out / 'figures' / 'fig3.png'}")
+    return 0
+
+
+def _counter(quiet: bool):
+    """A progress callback (k, total) that draws a tqdm bar on a terminal."""
+    if quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    bar = tqdm(desc="compare", unit="row", leave=False)
+
+    def update(k: int, total: int) -> None:
+        bar.total = total
+        bar.update(1)
+        if k == total:
+            bar.close()
+
+    return update
+
+
 def _bench(args: argparse.Namespace) -> int:
     from safetrack.experiments.bench import SECTIONS, run_bench
 
@@ -154,6 +191,29 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-animation", action="store_true", help="skip animation.gif")
     run.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
     run.set_defaults(handler=_run)
+
+    comp = commands.add_parser(
+        "compare",
+        help="the paper's single-step comparison of planners (its Fig. 3)",
+        description="Per size N = M and trial: one update, then each planner's decision; "
+        "writes comparison.csv (resumable: finished rows are skipped), summary.md and "
+        "figures/fig3.png.",
+    )
+    comp.add_argument("--sizes", default="2,3,4,5,6,7,8,9,10", help="comma-separated N = M")
+    comp.add_argument("--trials", type=int, default=30, help="trials per size")
+    comp.add_argument(
+        "--planners",
+        default="greedy,nlp,nlp-bounded,random,exhaustive",
+        help="comma-separated (exhaustive only where it fits its evaluation limit)",
+    )
+    comp.add_argument("--workers", type=int, default=1, help="parallel workers (1: in process)")
+    comp.add_argument("--executor", choices=["local", "dask"], default="local")
+    comp.add_argument(
+        "--scheduler", metavar="ADDRESS", help="a Dask scheduler (default: a LocalCluster)"
+    )
+    comp.add_argument("--out", metavar="DIR", default="results/compare", help="output folder")
+    comp.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+    comp.set_defaults(handler=_compare)
 
     scenarios = commands.add_parser("scenarios", help="list the built-in scenarios")
     scenarios.set_defaults(handler=_scenarios)

@@ -94,6 +94,9 @@ class PlannerConfig(Strict):
     weights: WeightsConfig = WeightsConfig()
     # The largest joint search `exhaustive` accepts (|U|^N objective evaluations).
     max_evaluations: Annotated[int, Field(ge=1)] = 1_000_000
+    # The NLP baselines (`nlp`, `nlp-bounded`): solver and initial guess.
+    solver: Literal["snopt", "ipopt"] = "snopt"
+    initial_guess: Literal["zero", "greedy"] = "zero"
 
     @field_validator("kind")
     @classmethod

@@ -143,16 +143,20 @@ def format_rows(rows: list[dict]) -> str:
                 f"safety {row['safety_ms']:.2f} ms, estimate {row['estimate_ms']:.2f} ms"
             )
         elif row["section"] == "safety":
-            steps = row["steps"]
-            share = {k: 100 * row[k] / steps for k in ("est_violations", "true_violations")}
+            pct = {k: 100 * v / row["steps"] for k, v in row.items() if isinstance(v, int)}
             lines.append(
-                f"safety kappa={row['kappa']:g}: {row['episodes']} episodes, {steps} steps; "
-                f"current estimate safe in {row['safe_now']} steps, planned violations there "
-                f"{row['covered_violations']}; estimate broke d_min or lambda2>0 in "
-                f"{row['est_violations']} steps ({share['est_violations']:.1f} %), "
-                f"truth in {row['true_violations']} ({share['true_violations']:.1f} %); "
-                f"min true distance after step 3: {row['min_true_distance_after_3']:.2f} m; "
-                f"NaN steps {row['nan']}"
+                f"safety kappa={row['kappa']:g}: {row['episodes']} episodes, {row['steps']} "
+                f"steps; current estimate inside the safe set in {row['safe_now']} steps, "
+                f"planned violations there: {row['covered_violations']}; NaN steps {row['nan']}"
+            )
+            for kind, label in (("est", "estimate"), ("true", "truth")):
+                lines.append(
+                    f"    {label:8s}: closer than d_min {pct[kind + '_closer']:5.1f} % of steps, "
+                    f"by > 0.5 m {pct[kind + '_closer_by_0.5']:5.1f} %, disconnected "
+                    f"{pct[kind + '_disconnected']:5.1f} %"
+                )
+            lines.append(
+                f"    min true distance after step 3: {row['min_true_distance_after_3']:.2f} m"
             )
     return "\n".join(lines)
 

@@ -46,12 +46,23 @@ def random_episode(seed: int, steps: int, kappa: float) -> Scenario:
 
 def episode_violations(result: RunResult) -> dict:
     """Per step t >= 1: did the current estimate satisfy the filter's constraints, did the
-    planned configuration, and did the posterior estimate and the truth keep
-    min distance >= d_min and lambda_2 > 0 (the nominal graph)?"""
+    planned configuration then satisfy them too (a violation there would break the
+    guarantee), and did the posterior estimate and the truth keep min distance >= d_min
+    (and >= d_min - 0.5) and lambda_2 > 0 on the nominal graph?"""
     cfg = result.scenario.safety
-    counts = dict.fromkeys(
-        ("steps", "safe_now", "covered_violations", "est_violations", "true_violations", "nan"), 0
+    keys = (
+        "steps",
+        "safe_now",
+        "covered_violations",
+        "nan",
+        "est_closer",
+        "true_closer",
+        "est_closer_by_0.5",
+        "true_closer_by_0.5",
+        "est_disconnected",
+        "true_disconnected",
     )
+    counts = dict.fromkeys(keys, 0)
     for t in range(1, len(result.metrics)):
         positions, cov, u = result.est_robots[t - 1], result.robot_cov[t - 1], result.u[t - 1]
         m = margins(cov, cfg.margin_sigmas, cfg.margin_cap)
@@ -62,8 +73,10 @@ def episode_violations(result: RunResult) -> dict:
             counts["safe_now"] += 1
             counts["covered_violations"] += not _satisfied(positions + u, m, cfg, tol=1e-6)
         row = result.metrics[t]
-        counts["est_violations"] += row["min_dist_est"] < cfg.d_min or row["lambda2_est"] <= 0
-        counts["true_violations"] += row["min_dist_true"] < cfg.d_min or row["lambda2_true"] <= 0
+        for kind in ("est", "true"):
+            counts[f"{kind}_closer"] += row[f"min_dist_{kind}"] < cfg.d_min
+            counts[f"{kind}_closer_by_0.5"] += row[f"min_dist_{kind}"] < cfg.d_min - 0.5
+            counts[f"{kind}_disconnected"] += row[f"lambda2_{kind}"] <= 0
     return counts
 
 

@@ -15,6 +15,8 @@ _REGISTRY: dict[str, str] = {
     "greedy": "safetrack.planning.greedy:GreedyPlanner",
     "random": "safetrack.planning.random:RandomPlanner",
     "exhaustive": "safetrack.planning.exhaustive:ExhaustivePlanner",
+    "nlp": "safetrack.planning.nlp:UnboundedNLPPlanner",
+    "nlp-bounded": "safetrack.planning.nlp:BoundedNLPPlanner",
 }
 
 

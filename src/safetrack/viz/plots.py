@@ -212,3 +212,73 @@ def plot_map(result, path: str | Path, t: int | None = None) -> None:
     ax.set_title(f"{result.scenario.name}: step {t}")
     ax.legend(fontsize=7, loc="upper right")
     save(fig, path)
+
+
+# ---------------------------------------------------------------------------------------
+# the single-step comparison (rows of comparison.csv)
+
+PLANNER_STYLE = {
+    "greedy": {"color": "tab:blue", "marker": "o"},
+    "nlp": {"color": "tab:orange", "marker": "s"},
+    "nlp-bounded": {"color": "tab:purple", "marker": "D"},
+    "random": {"color": "tab:gray", "marker": "^"},
+    "exhaustive": {"color": "k", "marker": "*"},
+}
+
+
+def _by(rows, planner, key):
+    """size -> values of ``key`` for ``planner``."""
+    out: dict[int, list[float]] = {}
+    for row in rows:
+        if row["planner"] == planner:
+            out.setdefault(row["size"], []).append(row[key])
+    return dict(sorted(out.items()))
+
+
+def _ratio_by_size(rows, numerator, denominator):
+    values = {(r["size"], r["trial"]): r["objective"] for r in rows if r["planner"] == denominator}
+    out: dict[int, list[float]] = {}
+    for r in rows:
+        key = (r["size"], r["trial"])
+        if r["planner"] == numerator and key in values:
+            out.setdefault(r["size"], []).append(r["objective"] / values[key])
+    return dict(sorted(out.items()))
+
+
+def plot_comparison(rows: list[dict], path: str | Path) -> None:
+    """The paper's Fig. 3 (objective and time vs N, mean with std bands), plus greedy's
+    ratio to the exhaustive optimum and to the NLPs."""
+    planners = [p for p in PLANNER_STYLE if any(r["planner"] == p for r in rows)]
+    fig, (ax_obj, ax_time, ax_ratio) = plt.subplots(1, 3, figsize=(16, 4.6))
+    for planner in planners:
+        style = PLANNER_STYLE[planner]
+        for ax, key in ((ax_obj, "objective"), (ax_time, "time_ms")):
+            series = _by(rows, planner, key)
+            sizes = np.array(list(series))
+            mean = np.array([np.mean(v) for v in series.values()])
+            std = np.array([np.std(v) for v in series.values()])
+            ax.plot(sizes, mean, label=planner, **style)
+            low = np.maximum(mean - std, mean * 1e-3) if key == "time_ms" else mean - std
+            ax.fill_between(sizes, low, mean + std, color=style["color"], alpha=0.15)
+    for other in ("exhaustive", "nlp", "nlp-bounded"):
+        series = _ratio_by_size(rows, "greedy", other)
+        if series:
+            sizes = np.array(list(series))
+            mean = np.array([np.mean(v) for v in series.values()])
+            std = np.array([np.std(v) for v in series.values()])
+            ax_ratio.plot(sizes, mean, label=f"greedy / {other}", **PLANNER_STYLE[other])
+            ax_ratio.fill_between(
+                sizes, mean - std, mean + std, color=PLANNER_STYLE[other]["color"], alpha=0.15
+            )
+    ax_ratio.axhline(1.0, color="0.5", lw=0.8)
+    ax_obj.set_ylabel("objective f = tr(P̂) after one step [m²]")
+    ax_time.set_ylabel("computation time [ms]")
+    ax_time.set_yscale("log")
+    ax_ratio.set_ylabel("objective ratio (per trial)")
+    for ax in (ax_obj, ax_time, ax_ratio):
+        ax.set_xlabel("N = M")
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+    fig.tight_layout()
+    save(fig, path)
