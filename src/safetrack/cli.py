@@ -99,7 +99,14 @@ def _show(args: argparse.Namespace) -> int:
 def _paper(args: argparse.Namespace) -> int:
     from safetrack.experiments.paper import reproduce
 
-    for line in reproduce(Path(args.out), quiet=args.quiet, animation=not args.no_animation):
+    lines = reproduce(
+        Path(args.out),
+        quiet=args.quiet,
+        animation=not args.no_animation,
+        quick=args.quick,
+        workers=args.workers,
+    )
+    for line in lines:
         print(line)
     return 0
 
@@ -224,8 +231,11 @@ def build_parser() -> argparse.ArgumentParser:
     paper = commands.add_parser(
         "paper",
         help="reproduce the paper's figures",
-        description="Run the paper's three qualitative settings and render its Fig. 2 grid.",
+        description="Run the paper's three qualitative settings and render its Fig. 2 grid, "
+        "then its single-step comparison and Fig. 3 (resumable, like compare).",
     )
+    paper.add_argument("--quick", action="store_true", help="a small Fig. 3: N = 2..5, 3 trials")
+    paper.add_argument("--workers", type=int, default=1, help="workers for the comparison")
     paper.add_argument("--out", metavar="DIR", default="results/paper", help="output folder")
     paper.add_argument("--no-animation", action="store_true", help="skip the animations")
     paper.add_argument("--quiet", action="store_true", help="no progress bars")
