@@ -203,6 +203,18 @@ class TargetsConfig(Strict):
     motion: TargetMotionConfig = TargetMotionConfig()
 
 
+class QuadrotorConfig(Strict):
+    """The quadrotor backend: RotorPy Hummingbirds tracking each step's displacement, and
+    the targets as unicycle ground vehicles."""
+
+    altitude: PositiveFloat = 2.0  # m, flight altitude
+    physics_hz: Annotated[int, Field(ge=50, le=1000)] = 100  # physics and control rate
+    takeoff_time: PositiveFloat = 2.0  # s, climb from the ground at the start of the run
+    motor_noise_std: NonNegativeFloat = 5.0  # rad/s per physics step (hover is ~470 rad/s)
+    target_max_speed: PositiveFloat = 1.0  # m/s, ground vehicles
+    target_max_turn_rate: PositiveFloat = 1.5  # rad/s
+
+
 class Scenario(Strict):
     name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")] = "scenario"
     seed: Annotated[int, Field(ge=0)] = 0
@@ -214,6 +226,7 @@ class Scenario(Strict):
     planner: PlannerConfig = PlannerConfig()
     safety: SafetyConfig = SafetyConfig()
     backend: Literal["kinematic", "quadrotor"] = "kinematic"
+    quadrotor: QuadrotorConfig = QuadrotorConfig()
 
 
 # ---------------------------------------------------------------------------------------

@@ -112,6 +112,30 @@ def bench_loop(names=("paper-n4m5", "paper-n5m5", "paper-n6m5")) -> list[dict]:
     return rows
 
 
+def bench_quadrotor(steps: int = 10) -> list[dict]:
+    """Simulated seconds per wall second of the quadrotor backend (the whole loop)."""
+    from safetrack.config import load_scenario
+    from safetrack.sim.loop import run_scenario
+
+    rows = []
+    for name in ("paper-n4m5", "paper-n5m5", "paper-n6m5"):
+        scenario = load_scenario(name, backend="quadrotor", steps=steps)
+        start = time.perf_counter()
+        run_scenario(scenario)
+        wall = time.perf_counter() - start
+        rows.append(
+            {
+                "section": "quadrotor",
+                "scenario": name,
+                "simulated_s": steps * scenario.dt,
+                "wall_s": wall,
+                "real_time_factor": steps * scenario.dt / wall,
+                "physics_hz": scenario.quadrotor.physics_hz,
+            }
+        )
+    return rows
+
+
 def bench_safety(episodes: int = 200, steps: int = 30) -> list[dict]:
     """Random closed-loop episodes with margins on (kappa = 2) and off (kappa = 0)."""
     from safetrack.experiments.episodes import safety_statistics
@@ -142,6 +166,12 @@ def format_rows(rows: list[dict]) -> str:
                 f"loop {row['scenario']:11s} median per step: plan {row['plan_ms']:.2f} ms, "
                 f"safety {row['safety_ms']:.2f} ms, estimate {row['estimate_ms']:.2f} ms"
             )
+        elif row["section"] == "quadrotor":
+            lines.append(
+                f"quadrotor {row['scenario']:11s} {row['simulated_s']:.0f} s simulated in "
+                f"{row['wall_s']:.1f} s: {row['real_time_factor']:.2f} simulated s per wall s "
+                f"(physics {row['physics_hz']} Hz)"
+            )
         elif row["section"] == "safety":
             pct = {k: 100 * v / row["steps"] for k, v in row.items() if isinstance(v, int)}
             lines.append(
@@ -169,6 +199,7 @@ SECTIONS = {
     "loop": lambda quick: bench_loop(
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5")
     ),
+    "quadrotor": lambda quick: bench_quadrotor(2 if quick else 10),
     "safety": lambda quick: bench_safety(10 if quick else 200, 10 if quick else 30),
 }
 

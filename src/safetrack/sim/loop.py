@@ -127,6 +127,7 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
             **estimate_metrics(belief, world.robot_positions, world.target_positions, comm_range),
         }
         row.update(planned_metrics(planned, comm_range))
+        row.update(world.step_metrics())
         row.update(
             plan_ms=plan.time_ms,
             safety_ms=safe.time_ms,

@@ -52,8 +52,9 @@ def summary(result: RunResult) -> dict:
 
 def metrics_csv(rows: list[dict]) -> str:
     buffer = io.StringIO()
-    columns = list(COLUMNS) + [k for k in rows[0] if k not in COLUMNS]
-    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
+    extra = [k for row in rows for k in row if k not in COLUMNS]
+    columns = list(COLUMNS) + list(dict.fromkeys(extra))  # a backend's columns, in order
+    writer = csv.DictWriter(buffer, fieldnames=columns, restval="", lineterminator="\n")
     writer.writeheader()
     for row in rows:
         writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in row.items()})
@@ -82,6 +83,10 @@ def write_run(result: RunResult, out: str | Path, animation: bool = True) -> Pat
             )
     plot_fig2(result, out / "figures" / "fig2.png")
     plot_map(result, out / "figures" / "map.png")
+    if "positions_3d" in result.backend_metrics:
+        from safetrack.viz.plots import plot_3d
+
+        plot_3d(result, out / "figures" / "view3d.png")
     if animation:
         from safetrack.viz.animation import animate_map
 

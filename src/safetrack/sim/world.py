@@ -57,6 +57,10 @@ class World:
         targets = layout_positions(scenario.targets.initial, rng)
         self.robots = make_backend(scenario, robots, model)
         self.targets = TargetTrajectories(targets, scenario.targets.motion)
+        if scenario.backend == "quadrotor":  # the paper's ground robots: unicycles
+            from safetrack.sim.quadrotor import UnicycleTargets
+
+            self.targets = UnicycleTargets(self.targets, scenario.quadrotor, scenario.dt)
 
     @property
     def robot_positions(self) -> np.ndarray:
@@ -69,6 +73,10 @@ class World:
     def step(self, u: np.ndarray, rng: np.random.Generator) -> None:
         self.robots.advance(u, rng)
         self.targets.advance(rng)
+
+    def step_metrics(self) -> dict:
+        """The backend's extra metrics of the step just taken (none for kinematics)."""
+        return getattr(self.robots, "step_metrics", dict)()
 
     def measure(self, rng: np.random.Generator) -> Measurements:
         return draw_measurements(self.model, self.robot_positions, self.target_positions, rng)

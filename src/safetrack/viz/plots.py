@@ -282,3 +282,47 @@ def plot_comparison(rows: list[dict], path: str | Path) -> None:
             ax.legend(fontsize=8)
     fig.tight_layout()
     save(fig, path)
+
+
+def plot_3d(result, path: str | Path, steps: list[int] | None = None) -> None:
+    """3-D views of the drones (in the air) and the targets (on the ground) at chosen steps
+    (default: half-way and the end, as the paper's Gazebo screenshots at t = 50)."""
+    positions = result.backend_metrics["positions_3d"]  # (T+1, N, 3)
+    last = positions.shape[0] - 1
+    steps = steps or sorted({last // 2, last})
+    fig = plt.figure(figsize=(6 * len(steps), 5.5))
+    for k, t in enumerate(steps):
+        ax = fig.add_subplot(1, len(steps), k + 1, projection="3d")
+        drones, targets = positions[t], result.true_targets[t]
+        for i in range(drones.shape[0]):
+            ax.plot(*positions[: t + 1, i].T, color=ROBOT_COLOR, lw=0.8, alpha=0.6)
+            ax.plot(
+                [drones[i, 0]] * 2,
+                [drones[i, 1]] * 2,
+                [0, drones[i, 2]],
+                color="0.6",
+                lw=0.5,
+                ls=":",
+            )
+        for j in range(targets.shape[0]):
+            trail = result.true_targets[: t + 1, j]
+            ax.plot(
+                trail[:, 0], trail[:, 1], 0 * trail[:, 0], color=TARGET_COLOR, lw=0.8, alpha=0.6
+            )
+        ax.scatter(*drones.T, color=ROBOT_COLOR, s=40, label="drone")
+        ax.scatter(
+            targets[:, 0],
+            targets[:, 1],
+            0 * targets[:, 0],
+            color=TARGET_COLOR,
+            marker="s",
+            s=30,
+            label="ground target",
+        )
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_zlabel("z [m]")
+        ax.set_zlim(0, max(3.0, float(positions[..., 2].max()) * 1.2))
+        ax.set_title(f"{result.scenario.name}: t = {t}")
+        ax.legend(fontsize=7, loc="upper left")
+    save(fig, path)

@@ -1,0 +1,214 @@
+"""The quadrotor backend (extra ``quad``): the paper's Gazebo Hummingbirds as RotorPy
+``Multirotor`` models with ``hummingbird_params``, and its Scarab ground robots as
+unicycles.
+
+Each planning step of ``dt`` seconds, every drone tracks a smooth reference from where it
+is to where the safety filter's displacement u sends it: a minimum-jerk segment
+p0 + b(s) u, b(s) = 10 s^3 - 15 s^4 + 6 s^5, s = t / dt (at rest at both ends, peak speed
+1.875 |u| / dt), with its velocity and acceleration as feed-forward, at a fixed
+altitude, through RotorPy's SE3 controller. Physics and control run at ``physics_hz``.
+The run starts on the ground: the altitude reference climbs from 0 during the first
+``takeoff_time`` seconds (smoothstep), while the planar reference already moves.
+
+RotorPy draws its motor noise from numpy's global random state; here that draw is made
+from the scenario's Generator instead (same model: Gaussian noise of ``motor_noise_std``
+rad/s added to the rotor speeds after each physics step), so runs stay deterministic.
+
+The estimator, planner and safety filter are unchanged: only the truth advances
+differently, and the estimator's q_r now stands for tracking error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safetrack.config import QuadrotorConfig, Scenario
+from safetrack.errors import InputError
+from safetrack.models.sensors import wrap_angle
+
+try:
+    from rotorpy.controllers.quadrotor_control import SE3Control
+    from rotorpy.vehicles.hummingbird_params import quad_params as HUMMINGBIRD
+    from rotorpy.vehicles.multirotor import Multirotor
+except ImportError:  # the `quad` extra is not installed
+    Multirotor = None
+
+GRAVITY = 9.81
+
+
+def min_jerk(s: float) -> tuple[float, float, float]:
+    """b(s), b'(s), b''(s) of the minimum-jerk blend on s in [0, 1]."""
+    s = min(max(s, 0.0), 1.0)
+    return (
+        10 * s**3 - 15 * s**4 + 6 * s**5,
+        30 * s**2 - 60 * s**3 + 30 * s**4,
+        60 * s - 180 * s**2 + 120 * s**3,
+    )
+
+
+def smoothstep(s: float) -> tuple[float, float, float]:
+    """The same blend, used for the take-off climb."""
+    return min_jerk(s)
+
+
+if Multirotor is not None:
+
+    class SeededMultirotor(Multirotor):
+        """RotorPy's Multirotor with its motor-noise draw taken from a Generator."""
+
+        def __init__(self, params: dict, state: dict, noise_std: float, rng: np.random.Generator):
+            super().__init__(
+                {**params, "motor_noise_std": 0.0},
+                initial_state=state,
+                control_abstraction="cmd_motor_speeds",
+            )
+            self.noise_std = noise_std
+            self.rng = rng
+
+        def step(self, state, control, t_step):
+            state = super().step(state, control, t_step)
+            if self.noise_std > 0:
+                noisy = state["rotor_speeds"] + self.rng.normal(
+                    0.0, self.noise_std, self.num_rotors
+                )
+                state["rotor_speeds"] = np.clip(noisy, self.rotor_speed_min, self.rotor_speed_max)
+            return state
+
+
+class QuadrotorRobots:
+    """True drone states; ``positions`` (N, 2) are the planar parts, in metres."""
+
+    def __init__(self, positions: np.ndarray, scenario: Scenario):
+        if Multirotor is None:
+            raise InputError("backend: quadrotor needs rotorpy (pip install 'safetrack[quad]')")
+        self.config: QuadrotorConfig = scenario.quadrotor
+        self.dt = scenario.dt
+        self.controller = SE3Control(HUMMINGBIRD)
+        self.hover_speed = np.sqrt(HUMMINGBIRD["mass"] * GRAVITY / (4 * HUMMINGBIRD["k_eta"]))
+        self.states = [
+            {
+                "x": np.array([p[0], p[1], 0.0]),
+                "v": np.zeros(3),
+                "q": np.array([0.0, 0.0, 0.0, 1.0]),
+                "w": np.zeros(3),
+                "wind": np.zeros(3),
+                "rotor_speeds": np.full(4, self.hover_speed),
+            }
+            for p in positions
+        ]
+        self.vehicles: list = []
+        self.time = 0.0
+        self.history_3d = [self.positions_3d()]
+        self.tracking_errors: list[np.ndarray] = []
+        self._last: dict = {}
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.array([s["x"][:2] for s in self.states])
+
+    def positions_3d(self) -> np.ndarray:
+        return np.array([s["x"].copy() for s in self.states])
+
+    def _altitude_reference(self, t: float) -> tuple[float, float, float]:
+        b, db, ddb = smoothstep(t / self.config.takeoff_time)
+        T, h = self.config.takeoff_time, self.config.altitude
+        return h * b, h * db / T, h * ddb / T**2
+
+    def advance(self, u: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Fly every drone through one planning step towards its start + u (N, 2)."""
+        if not self.vehicles:  # made on first use, so that they draw from the run's stream
+            self.vehicles = [
+                SeededMultirotor(HUMMINGBIRD, s, self.config.motor_noise_std, rng)
+                for s in self.states
+            ]
+        substeps = int(round(self.config.physics_hz * self.dt))
+        h = self.dt / substeps
+        starts = self.positions
+        for k in range(substeps):
+            t_local = k * h
+            b, db, ddb = min_jerk(t_local / self.dt)
+            z, dz, ddz = self._altitude_reference(self.time + t_local)
+            for i, vehicle in enumerate(self.vehicles):
+                flat = {
+                    "x": np.array([*(starts[i] + b * u[i]), z]),
+                    "x_dot": np.array([*(db * u[i] / self.dt), dz]),
+                    "x_ddot": np.array([*(ddb * u[i] / self.dt**2), ddz]),
+                    "x_dddot": np.zeros(3),
+                    "x_ddddot": np.zeros(3),
+                    "yaw": 0.0,
+                    "yaw_dot": 0.0,
+                }
+                control = self.controller.update(self.time + t_local, self.states[i], flat)
+                self.states[i] = vehicle.step(self.states[i], control, h)
+        self.time += self.dt
+        error = np.linalg.norm(self.positions - (starts + u), axis=1)
+        self.tracking_errors.append(error)
+        self.history_3d.append(self.positions_3d())
+        altitude = self.positions_3d()[:, 2]
+        self._last = {
+            "tracking_error_max": float(error.max()),
+            "altitude_min": float(altitude.min()),
+            "altitude_max": float(altitude.max()),
+        }
+        return self.positions
+
+    def step_metrics(self) -> dict:
+        """Extra metrics.csv columns of the step just flown."""
+        return dict(self._last)
+
+    def metrics(self) -> dict:
+        """Arrays for trajectory.npz and the summary."""
+        errors = np.array(self.tracking_errors)
+        positions = np.array(self.history_3d)
+        times = self.dt * np.arange(len(positions))
+        after_takeoff = positions[times > self.config.takeoff_time, :, 2]
+        return {
+            "positions_3d": positions,
+            "tracking_error": errors,
+            "summary": {
+                "tracking_error_max_m": float(errors.max()) if errors.size else 0.0,
+                "tracking_error_median_m": float(np.median(errors)) if errors.size else 0.0,
+                "altitude_range_after_takeoff_m": [
+                    float(after_takeoff.min()) if after_takeoff.size else float("nan"),
+                    float(after_takeoff.max()) if after_takeoff.size else float("nan"),
+                ],
+            },
+        }
+
+
+class UnicycleTargets:
+    """Ground vehicles with unicycle kinematics (speed and turn-rate limits) that follow
+    the scenario's target trajectories: each step the reference advances one step and
+    each vehicle steers towards it (pure pursuit), integrated at ``physics_hz``."""
+
+    def __init__(self, reference, config: QuadrotorConfig, dt: float):
+        self.reference = reference
+        self.config = config
+        self.dt = dt
+        self.positions = reference.positions.copy()
+        self.heading = np.zeros(len(self.positions))
+        self._headed = False
+
+    def advance(self, rng: np.random.Generator) -> np.ndarray:
+        goal = self.reference.advance(rng).copy()
+        if not self._headed:  # start facing the first goal
+            delta = goal - self.positions
+            self.heading = np.arctan2(delta[:, 1], delta[:, 0])
+            self._headed = True
+        substeps = max(1, int(round(self.config.physics_hz * self.dt / 10)))
+        h = self.dt / substeps
+        for _ in range(substeps):
+            delta = goal - self.positions
+            distance = np.linalg.norm(delta, axis=1)
+            error = wrap_angle(np.arctan2(delta[:, 1], delta[:, 0]) - self.heading)
+            turn = np.clip(
+                4.0 * error, -self.config.target_max_turn_rate, self.config.target_max_turn_rate
+            )
+            speed = np.clip(distance / self.dt, 0.0, self.config.target_max_speed) * np.maximum(
+                np.cos(error), 0.0
+            )
+            self.heading = self.heading + turn * h
+            self.positions = self.positions + (speed * h)[:, None] * np.stack(
+                [np.cos(self.heading), np.sin(self.heading)], axis=-1
+            )
+        return self.positions

@@ -1,0 +1,63 @@
+"""The quadrotor backend: RotorPy Hummingbirds tracking displacements; unicycle targets."""
+
+import numpy as np
+import pytest
+
+from safetrack.config import TargetMotionConfig, load_scenario
+from safetrack.sim.loop import run_scenario
+from safetrack.sim.metrics import TIMING_COLUMNS
+from safetrack.sim.quadrotor import QuadrotorRobots, UnicycleTargets
+from safetrack.sim.world import TargetTrajectories
+
+SCENARIO = load_scenario("paper-n4m5", backend="quadrotor")
+
+
+def test_a_drone_takes_off_and_follows_a_commanded_displacement():
+    drone = QuadrotorRobots(np.array([[0.5, -0.5]]), SCENARIO)
+    rng = np.random.default_rng(0)
+    for _ in range(3):  # take-off (2 s) and settle
+        drone.advance(np.zeros((1, 2)), rng)
+    assert drone.positions_3d()[0, 2] == pytest.approx(SCENARIO.quadrotor.altitude, abs=0.02)
+    for u in ([1.0, 0.0], [0.0, -0.7], [-0.6, 0.6]):
+        start = drone.positions.copy()
+        drone.advance(np.array([u]), rng)
+        # Within 10 cm of start + u at the end of the 1 s step, and at altitude.
+        assert np.linalg.norm(drone.positions - (start + u)) < 0.10
+        assert drone.positions_3d()[0, 2] == pytest.approx(SCENARIO.quadrotor.altitude, abs=0.05)
+    assert drone.step_metrics()["tracking_error_max"] < 0.10
+
+
+def test_unicycle_targets_respect_their_limits_and_follow_the_reference():
+    motion = TargetMotionConfig(kind="constant_velocity", velocities=[[0.5, 0.0], [0.0, 0.4]])
+    reference = TargetTrajectories(np.zeros((2, 2)), motion)
+    targets = UnicycleTargets(reference, SCENARIO.quadrotor, dt=1.0)
+    rng = np.random.default_rng(0)
+    previous = targets.positions.copy()
+    for _ in range(20):
+        positions = targets.advance(rng).copy()
+        assert np.all(np.linalg.norm(positions - previous, axis=1) <= 1.0 + 1e-9)
+        previous = positions
+    np.testing.assert_allclose(positions, reference.positions, atol=0.5)
+
+
+def test_quadrotor_runs_are_deterministic():
+    runs = [
+        run_scenario(load_scenario("paper-n4m5", backend="quadrotor", steps=2)) for _ in range(2)
+    ]
+    for a, b in zip(runs[0].metrics, runs[1].metrics, strict=True):
+        assert {k: v for k, v in a.items() if k not in TIMING_COLUMNS} == {
+            k: v for k, v in b.items() if k not in TIMING_COLUMNS
+        }
+    np.testing.assert_array_equal(
+        runs[0].backend_metrics["positions_3d"], runs[1].backend_metrics["positions_3d"]
+    )
+
+
+@pytest.mark.parametrize("name", ["paper-n4m5", "paper-n5m5", "paper-n6m5"])
+def test_short_quadrotor_run_of_each_paper_setting(name):
+    result = run_scenario(load_scenario(name, backend="quadrotor", steps=3))
+    rows = result.metrics
+    assert all(row["lambda2_true"] > 0 for row in rows[1:])
+    assert rows[-1]["sq_err_targets"] < 1e-2 * rows[0]["sq_err_targets"]
+    assert rows[-1]["altitude_min"] > 1.5  # climbing to 2 m during the first 2 s
+    assert result.backend_metrics["positions_3d"].shape == (4, result.true_robots.shape[1], 3)
