@@ -8,8 +8,7 @@ import pytest
 from problems import random_problem
 
 from safetrack.config import ModelConfig, load_problem
-from safetrack.estimation.ekf import predict, update_robots, update_targets
-from safetrack.models.measurements import Measurements
+from safetrack.planning.reference import ekf_objective
 
 GOLDEN = Path(__file__).parents[1] / "data" / "golden"
 GOLDEN_CASES = sorted(p.stem for p in GOLDEN.glob("plan-?.json"))
@@ -27,35 +26,11 @@ def test_zero_input_objective_matches_golden(case):
     assert value == pytest.approx(expected["zero_input_objective"], rel=1e-9)
 
 
-def ekf_traces(problem, q):
-    """tr(P_R) and sum_j tr(P_Tj, positions) after one EKF step with the robots at q,
-    linearised at q and the predicted target means (the covariance needs no z values)."""
-    belief, model = problem.belief, problem.model
-    n, m = belief.n_robots, belief.n_targets
-    prior = predict(belief, q - belief.robot_mean, model)
-    dim_r, dim_t = model.robot_sensor.dim, model.target_sensor.dim
-    rr = model.in_range(q[None, :, :] - q[:, None, :]) & ~np.eye(n, dtype=bool)
-    rt = model.in_range(prior.target_mean[None, :, :2] - q[:, None, :])
-    z = Measurements(
-        gps=q.copy(),
-        gps_valid=model.gps_mask(n),
-        robots=model.robot_sensor.h(q[None, :, :] - q[:, None, :]).reshape(n, n, dim_r),
-        robots_valid=rr,
-        targets=model.target_sensor.h(prior.target_mean[None, :, :2] - q[:, None, :]).reshape(
-            n, m, dim_t
-        ),
-        targets_valid=rt,
-    )
-    _, P_R = update_robots(prior.robot_mean, prior.robot_cov, z, model)
-    _, P_T = update_targets(prior.target_mean, prior.target_cov, q, z, model)
-    return np.trace(P_R), np.trace(P_T[:, :2, :2], axis1=1, axis2=2).sum()
-
-
 MODELS = {
     "default": ModelConfig(),
     "constant_velocity": ModelConfig(target_model="constant_velocity"),
-    "range_bearing_between_robots": ModelConfig(robot_sensor="range_bearing", ekf_iterations=1),
-    "bearing_only_targets": ModelConfig(target_sensor="bearing_only", ekf_iterations=1),
+    "range_bearing_between_robots": ModelConfig(robot_sensor="range_bearing"),
+    "bearing_only_targets": ModelConfig(target_sensor="bearing_only"),
     "sensing_range_and_no_gps": ModelConfig(sensing_range=6.0, gps_denied=[0]),
 }
 
@@ -68,10 +43,10 @@ def test_information_form_equals_joseph_form_ekf(name):
         for _ in range(5):
             q = problem.belief.robot_mean + rng.uniform(-1.5, 1.5, (n, 2))
             values = problem.objective().evaluate(q[None])
-            trace_r, trace_t = ekf_traces(problem, q)
-            assert values.trace_robots[0] == pytest.approx(trace_r, rel=1e-9)
-            assert values.trace_targets[0] == pytest.approx(trace_t, rel=1e-9)
-            assert values.total[0] == pytest.approx(trace_r + trace_t, rel=1e-9)
+            ekf = ekf_objective(problem.belief, problem.model, q)
+            assert values.trace_robots[0] == pytest.approx(ekf.trace_robots[0], rel=1e-9)
+            assert values.trace_targets[0] == pytest.approx(ekf.trace_targets[0], rel=1e-9)
+            assert values.total[0] == pytest.approx(ekf.total[0], rel=1e-9)
 
 
 def test_batched_evaluation_equals_one_at_a_time():

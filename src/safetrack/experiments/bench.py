@@ -51,28 +51,118 @@ def timed(function: Callable[[], object], repeats: int, budget_s: float = 5.0) -
     return {"median_ms": q50, "q25_ms": q25, "q75_ms": q75, "runs": len(times)}
 
 
-def bench_greedy(sizes=(10, 50), headings=(8,), repeats: int = 30) -> list[dict]:
-    """Greedy plan wall time per size and candidate count, batched and one at a time."""
+def bench_greedy(
+    sizes=(5, 10, 20, 50, 100, 200), headings=(8, 16), repeats: int = 30, baseline_up_to: int = 20
+) -> list[dict]:
+    """Greedy plan wall time per size and candidate count (zero + `headings`), batched,
+    and up to ``baseline_up_to`` robots also one candidate at a time through the EKF's
+    own covariance update (the paper's Algorithm 1 as written), in the same run."""
     rows = []
     for n in sizes:
         for k in headings:
             problem = benchmark_problem(n, n, headings=k)
             rng = np.random.default_rng(0)
             batched = get_planner(problem.planner)
-            unbatched = get_planner(problem.planner, batched=False)
-            fast = timed(lambda p=batched, q=problem, r=rng: p.plan(q, r), repeats)
-            slow = timed(lambda p=unbatched, q=problem, r=rng: p.plan(q, r), max(3, repeats // 10))
-            rows.append(
-                {
-                    "section": "greedy",
-                    "N": n,
-                    "M": n,
-                    "candidates": problem.candidates.shape[0],
-                    "batched": fast,
-                    "one_at_a_time": slow,
-                    "speedup": slow["median_ms"] / fast["median_ms"],
-                }
-            )
+            budget = 5.0 if n <= 50 else 30.0
+            fast = timed(lambda p=batched, q=problem, r=rng: p.plan(q, r), repeats, budget)
+            row = {
+                "section": "greedy",
+                "N": n,
+                "M": n,
+                "candidates": problem.candidates.shape[0],
+                "batched": fast,
+            }
+            if n <= baseline_up_to:
+                unbatched = get_planner(problem.planner, batched=False)
+                slow = timed(lambda p=unbatched, q=problem, r=rng: p.plan(q, r), 5)
+                row.update(one_at_a_time=slow, speedup=slow["median_ms"] / fast["median_ms"])
+            rows.append(row)
+    return rows
+
+
+def growth_exponent(rows: list[dict], candidates: int, min_n: int = 20) -> float:
+    """The slope of log(median time) against log(N) for N >= min_n."""
+    points = [
+        (r["N"], r["batched"]["median_ms"])
+        for r in rows
+        if r["section"] == "greedy" and r["candidates"] == candidates and r["N"] >= min_n
+    ]
+    if len(points) < 2:
+        return float("nan")
+    n, t = np.log(np.array(points)).T
+    return float(np.polyfit(n, t, 1)[0])
+
+
+def safe_grid(n: int, spacing: float = 3.6) -> np.ndarray:
+    """A connected, collision-free team: n robots on a square grid."""
+    cols = int(np.ceil(np.sqrt(n)))
+    index = np.arange(n)
+    return spacing * np.stack([index % cols, index // cols], axis=-1).astype(float)
+
+
+def bench_qp(sizes=(5, 10, 20, 50), repeats: int = 50) -> list[dict]:
+    """The safety filter (CBF-QP with Clarabel, margins, backtracking) per team size."""
+    from safetrack.config import SafetyConfig
+    from safetrack.safety.cbf import SafetyFilter
+
+    rows = []
+    for n in sizes:
+        rng = np.random.default_rng(n)
+        positions = safe_grid(n)
+        cov = 0.05 * np.eye(2 * n)
+        u_des = rng.uniform(-1.5, 1.5, (n, 2))
+        safety = SafetyFilter(SafetyConfig(), u_max=1.0)
+        result = safety.filter(positions, cov, u_des)
+        stats = timed(lambda s=safety, p=positions, c=cov, u=u_des: s.filter(p, c, u), repeats)
+        rows.append(
+            {
+                "section": "qp",
+                "N": n,
+                "status": result.status.value,
+                "mode": result.mode.value,
+                **stats,
+            }
+        )
+    return rows
+
+
+def bench_step(sizes=(5, 20, 100), steps: int = 6) -> list[dict]:
+    """One full loop step (plan + safety + estimate) at N = M, median over the steps after
+    the first (which starts from the poor prior)."""
+    from safetrack.config import Scenario, validate
+    from safetrack.sim.loop import run_scenario
+
+    rows = []
+    for n in sizes:
+        rng = np.random.default_rng(n)
+        positions = safe_grid(n)
+        data = {
+            "name": f"bench-n{n}",
+            "steps": steps,
+            "robots": {"initial": positions.tolist(), "initial_cov": 1.0},
+            "targets": {
+                "initial": (positions.mean(0) + rng.uniform(-5, 5, (n, 2))).tolist(),
+                "initial_cov": 10.0,
+            },
+        }
+        metrics = run_scenario(validate(Scenario, data, "bench")).metrics[2:]
+        parts = {
+            p: float(np.median([m[p] for m in metrics]))
+            for p in ("plan_ms", "safety_ms", "estimate_ms")
+        }
+        total = float(
+            np.median([m["plan_ms"] + m["safety_ms"] + m["estimate_ms"] for m in metrics])
+        )
+        rows.append(
+            {
+                "section": "step",
+                "N": n,
+                "M": n,
+                "total_ms": total,
+                **parts,
+                "qp_share": parts["safety_ms"] / total,
+            }
+        )
     return rows
 
 
@@ -149,11 +239,27 @@ def format_rows(rows: list[dict]) -> str:
     lines = []
     for row in rows:
         if row["section"] == "greedy":
-            b, s = row["batched"], row["one_at_a_time"]
-            lines.append(
+            b = row["batched"]
+            line = (
                 f"greedy N=M={row['N']:<4} C={row['candidates']:<3} "
-                f"batched {b['median_ms']:9.3f} ms [{b['q25_ms']:.3f}-{b['q75_ms']:.3f}]  "
-                f"one-at-a-time {s['median_ms']:10.2f} ms  speedup {row['speedup']:7.1f}x"
+                f"batched {b['median_ms']:10.3f} ms [{b['q25_ms']:.3f}-{b['q75_ms']:.3f}] "
+                f"({b['runs']} runs)"
+            )
+            if "one_at_a_time" in row:
+                s = row["one_at_a_time"]
+                line += f"  one-at-a-time (EKF) {s['median_ms']:9.2f} ms"
+                line += f"  speedup {row['speedup']:6.1f}x"
+            lines.append(line)
+        elif row["section"] == "qp":
+            lines.append(
+                f"safety QP N={row['N']:<3} median {row['median_ms']:.3f} ms "
+                f"[{row['q25_ms']:.3f}-{row['q75_ms']:.3f}] ({row['status']}, {row['mode']})"
+            )
+        elif row["section"] == "step":
+            lines.append(
+                f"loop step N=M={row['N']:<4} median {row['total_ms']:.2f} ms: plan "
+                f"{row['plan_ms']:.2f}, safety {row['safety_ms']:.2f} "
+                f"({100 * row['qp_share']:.0f} %), estimate {row['estimate_ms']:.2f}"
             )
         elif row["section"] == "greedy_gap":
             lines.append(
@@ -193,8 +299,12 @@ def format_rows(rows: list[dict]) -> str:
 
 SECTIONS = {
     "greedy": lambda quick: bench_greedy(
-        sizes=(10,) if quick else (10, 50), repeats=5 if quick else 30
+        sizes=(10,) if quick else (5, 10, 20, 50, 100, 200),
+        headings=(8,) if quick else (8, 16),
+        repeats=5 if quick else 30,
     ),
+    "qp": lambda quick: bench_qp((5, 10) if quick else (5, 10, 20, 50), 10 if quick else 50),
+    "step": lambda quick: bench_step((5,) if quick else (5, 20, 100), 4 if quick else 8),
     "gap": lambda quick: [bench_greedy_gap(20 if quick else 200)],
     "loop": lambda quick: bench_loop(
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5")
@@ -210,4 +320,9 @@ def run_bench(sections: list[str], quick: bool = False, out: str | Path | None =
         rows.extend(SECTIONS[name](quick))
     if out is not None:
         write_text(out, json.dumps(rows, indent=1))
-    return format_rows(rows)
+    text = format_rows(rows)
+    for candidates in sorted({r["candidates"] for r in rows if r["section"] == "greedy"}):
+        exponent = growth_exponent(rows, candidates)
+        if np.isfinite(exponent):
+            text += f"\ngreedy time ~ N^{exponent:.2f} for N >= 20 with {candidates} candidates"
+    return text

@@ -50,6 +50,9 @@ class PairSensor(ABC):
     angular: tuple[bool, ...]  # which components are angles (residuals wrapped)
     linear: bool  # h linear in Delta with distance-independent Jacobian
     position_independent: bool = False  # information the same wherever the bodies are
+    # information(-Delta) == information(Delta): true of every model here (each is a
+    # quadratic form in Delta), so a pair's two ordered measurements inform alike.
+    even: bool = True
 
     @abstractmethod
     def h(self, delta: np.ndarray) -> np.ndarray:

@@ -142,7 +142,10 @@ class Objective:
         info(q - p) + info(p - q), zero where the two are out of sensing range."""
         sensor = self.model.robot_sensor
         delta = q - p
-        W = sensor.information(delta) + sensor.information(-delta)
+        if sensor.even:
+            W = 2.0 * sensor.information(delta)
+        else:
+            W = sensor.information(delta) + sensor.information(-delta)
         if self.model.sensing_range is not None:
             in_range = self.model.in_range(_value(delta)).astype(float)
             W = W * in_range[..., None, None]
@@ -169,29 +172,29 @@ class Objective:
         return self.trace_inverse(self.robot_information(q))
 
     def robot_traces_moving(
-        self, W: np.ndarray, q: np.ndarray, i: int, positions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+        self, Lambda: np.ndarray, W: np.ndarray, q: np.ndarray, i: int, positions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """tr(Lambda_R^-1), (K,), for the configuration q (N, 2) with robot i moved to each
-        of ``positions`` (K, 2); W (N, N, 2, 2) are q's own pair weights. Equals
-        ``robot_traces`` of those K configurations, but the pairs that do not involve
-        robot i are assembled once, not K times. Also returns robot i's new pair weights
-        (K, N, 2, 2), so that a caller can keep W current."""
+        of ``positions`` (K, 2), given q's own Lambda_R (2N, 2N) and pair weights W
+        (N, N, 2, 2). Equals ``robot_traces`` of those K configurations; only robot i's
+        pairs are rebuilt (O(K N) entries) before the K inverses. Also returns the K
+        moved Lambda_R (K, 2N, 2N) and robot i's new pair weights (K, N, 2, 2), so that a
+        caller can keep Lambda and W current (None for the matrices when the robot block
+        does not depend on positions)."""
         k, n = positions.shape[0], self.n_robots
         W_i = self.weights_between(positions[:, None, :], q[None, :, :])  # (K, N, 2, 2)
         W_i[:, i] = 0.0  # robot i with every other robot j
         if self._fixed_robot_trace is not None:
-            return np.full(k, self._fixed_robot_trace), W_i
-        others = W.copy()
-        others[i, :] = 0.0
-        others[:, i] = 0.0
-        Lambda = np.repeat(self.assemble(others[None]), k, axis=0)
-        blocks = Lambda.reshape(k, n, 2, n, 2)  # a view: blocks[:, a, :, b, :] is block (a, b)
+            return np.full(k, self._fixed_robot_trace), None, W_i
+        dW = W_i - W[i]  # the change of robot i's pairs
+        moved = np.repeat(Lambda[None], k, axis=0)
+        blocks = moved.reshape(k, n, 2, n, 2)  # a view: blocks[:, a, :, b, :] is block (a, b)
         idx = np.arange(n)
-        blocks[:, i, :, i, :] += W_i.sum(axis=1)
-        blocks[:, idx, :, idx, :] += np.swapaxes(W_i, 0, 1)  # diagonal block of every j
-        blocks[:, i, :, :, :] -= np.swapaxes(W_i, 1, 2)
-        blocks[:, :, :, i, :] -= W_i
-        return self.trace_inverse(Lambda), W_i
+        blocks[:, i, :, i, :] += dW.sum(axis=1)
+        blocks[:, idx, :, idx, :] += np.swapaxes(dW, 0, 1)  # diagonal block of every j
+        blocks[:, i, :, :, :] -= np.swapaxes(dW, 1, 2)
+        blocks[:, :, :, i, :] -= dW
+        return self.trace_inverse(moved), moved, W_i
 
     # -- f --------------------------------------------------------------------------------
     def combine(self, trace_robots: np.ndarray, trace_targets: np.ndarray) -> ObjectiveValues:
