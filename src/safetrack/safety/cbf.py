@@ -107,6 +107,20 @@ def margins(robot_cov: np.ndarray, kappa: float, cap: float) -> np.ndarray:
     return m
 
 
+def dense_to_csc(A: np.ndarray) -> sparse.csc_array:
+    """A small dense matrix as CSC, built directly (scipy's converter costs more than the
+    QP solve at these sizes)."""
+    cols, rows = np.nonzero(A.T)  # column-major order
+    indptr = np.zeros(A.shape[1] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(cols, minlength=A.shape[1]), out=indptr[1:])
+    return sparse.csc_array((A[rows, cols], rows, indptr), shape=A.shape)
+
+
+def _rows(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """No rows, for a team of n robots."""
+    return np.zeros((0, 2 * n)), np.zeros(0), np.zeros(0, dtype=str)
+
+
 class SafetyFilter:
     """The CBF-QP of DESIGN 2.7 for a team with speed limit ``u_max`` (m per step)."""
 
@@ -138,11 +152,11 @@ class SafetyFilter:
             )
         cfg = self.config
         m = margins(robot_cov, cfg.margin_sigmas, cfg.margin_cap)
-        rows, names = [], []  # each row (a, c): a . u >= c
-
-        mode, graph_margins, lambda2_now = self._connectivity_rows(positions, m, rows, names)
-        self._collision_rows(positions, m, rows, names)
-        u, status, slack_max, active = self._solve(u_des, rows, names)
+        # Rows a . u >= c as arrays: gradients (R, 2N), bounds (R,), names (R,).
+        mode, graph_margins, lambda2_now, connect = self._connectivity_row(positions, m)
+        collide = self._collision_rows(positions, m)
+        rows = tuple(np.concatenate(parts) for parts in zip(connect, collide, strict=True))
+        u, status, slack_max, active = self._solve(u_des, *rows)
 
         scale, lambda2_planned = 1.0, lambda2_now
         if mode in (ConnectivityMode.PESSIMISTIC, ConnectivityMode.NOMINAL):
@@ -164,11 +178,12 @@ class SafetyFilter:
         )
 
     # -- rows -----------------------------------------------------------------------------
-    def _connectivity_rows(self, positions, m, rows, names):
+    def _connectivity_row(self, positions, m):
+        """(mode, margins of the graph used, its lambda_2 now, (a, c, names) of 0-1 rows)."""
         cfg = self.config
         n = positions.shape[0]
         if n < 2:
-            return ConnectivityMode.NONE, 0.0, 0.0
+            return ConnectivityMode.NONE, 0.0, 0.0, _rows(n)
         graph = connectivity(positions, cfg.comm_range, m)
         mode, graph_margins = ConnectivityMode.PESSIMISTIC, m
         if graph.lambda2 <= DISCONNECTED:
@@ -178,56 +193,47 @@ class SafetyFilter:
             i, j = closest_pair_between_components(positions, graph.adjacency)
             target = RECONNECT_FRACTION * cfg.comm_range
             d = positions[i] - positions[j]
-            a = np.zeros((n, 2))
-            a[i], a[j] = -2 * d, 2 * d  # -d/dt |p_i - p_j|^2 >= -gamma (r^2 - |d|^2)
-            rows.append((a.ravel(), -cfg.gamma_connectivity * (target**2 - d @ d)))
-            names.append(f"reconnect({i},{j})")
-            return ConnectivityMode.RECONNECT, 0.0, graph.lambda2
-        rows.append((graph.beta.ravel(), -cfg.gamma_connectivity * (graph.lambda2 - cfg.eps)))
-        names.append("connectivity")
-        return mode, graph_margins, graph.lambda2
+            a = np.zeros((1, n, 2))
+            a[0, i], a[0, j] = -2 * d, 2 * d  # -d/dt |p_i - p_j|^2 >= -gamma (r^2 - |d|^2)
+            c = -cfg.gamma_connectivity * (target**2 - d @ d)
+            row = (a.reshape(1, -1), np.array([c]), np.array([f"reconnect({i},{j})"]))
+            return ConnectivityMode.RECONNECT, 0.0, graph.lambda2, row
+        c = -cfg.gamma_connectivity * (graph.lambda2 - cfg.eps)
+        row = (graph.beta.reshape(1, -1), np.array([c]), np.array(["connectivity"]))
+        return mode, graph_margins, graph.lambda2, row
 
-    def _collision_rows(self, positions, m, rows, names):
+    def _collision_rows(self, positions, m):
+        """(a, c, names) of the collision rows of every pair that could bind this step."""
         cfg = self.config
         n = positions.shape[0]
-        for i in range(n):
-            for j in range(i + 1, n):
-                d = positions[i] - positions[j]
-                dist2 = d @ d
-                h = dist2 - (cfg.d_min + m[i, j]) ** 2
-                reach = 2.0 * np.sqrt(dist2) * 2.0 * self.u_max  # max |2 d . (u_i - u_j)|
-                a = np.zeros((n, 2))
-                if cfg.collision_form == "discrete":
-                    if cfg.gamma_collision * h > reach:
-                        continue  # cannot bind this step
-                    a[i], a[j] = 2 * d, -2 * d
-                    c = -cfg.gamma_collision * h
-                else:  # the paper's cubic form
-                    if 0.5 * h**3 > reach / 2:
-                        continue
-                    a[i], a[j] = d, -d
-                    c = -0.5 * h**3
-                rows.append((a.ravel(), c))
-                names.append(f"collision({i},{j})")
+        i, j = np.triu_indices(n, 1)
+        d = positions[i] - positions[j]  # (P, 2)
+        dist2 = np.einsum("pk,pk->p", d, d)
+        h = dist2 - (cfg.d_min + m[i, j]) ** 2
+        reach = 4.0 * np.sqrt(dist2) * self.u_max  # the largest |2 d . (u_i - u_j)|
+        if cfg.collision_form == "discrete":
+            scale, c = 2.0, -cfg.gamma_collision * h
+            binds = cfg.gamma_collision * h <= reach
+        else:  # the paper's cubic form
+            scale, c = 1.0, -0.5 * h**3
+            binds = 0.5 * h**3 <= reach / 2
+        i, j, d, c = i[binds], j[binds], d[binds], c[binds]
+        a = np.zeros((len(i), n, 2))
+        rows = np.arange(len(i))
+        a[rows, i], a[rows, j] = scale * d, -scale * d
+        names = np.array([f"collision({p},{q})" for p, q in zip(i, j, strict=True)], dtype=str)
+        return a.reshape(len(i), 2 * n), c, names.reshape(len(i))
 
     # -- QP -------------------------------------------------------------------------------
-    def _solve(self, u_des, rows, names):
+    def _solve(self, u_des, a, c, names):
         n2 = u_des.size
-        keep = [
-            (a / np.linalg.norm(a), c / np.linalg.norm(a), name)
-            for (a, c), name in zip(rows, names, strict=True)
-            if np.linalg.norm(a) > 1e-12
-        ]
+        norms = np.linalg.norm(a, axis=1)
+        posed = norms > 1e-12
         # A row with a vanishing gradient cannot be helped by u; it is reported, not posed.
-        infeasible = [
-            name
-            for (a, c), name in zip(rows, names, strict=True)
-            if np.linalg.norm(a) <= 1e-12 and c > 0
-        ]
-        r = len(keep)
+        infeasible = bool(np.any(~posed & (c > 0)))
+        G, h, names = a[posed] / norms[posed, None], c[posed] / norms[posed], names[posed]
+        r = len(h)
         n_robots = n2 // 2
-        G = np.array([a for a, _, _ in keep]).reshape(r, n2)
-        h = np.array([c for _, c, _ in keep])
         # Variables x = (u, s). Rows, each "b - A x in cone":
         #   a . u + s >= c  ->  -a . u - s <= -c   (nonnegative cone)
         #   s >= 0                                  (nonnegative cone)
@@ -244,10 +250,12 @@ class SafetyFilter:
         b[soc] = self.u_max
         cones = [clarabel.NonnegativeConeT(2 * r)] if r else []
         cones += [clarabel.SecondOrderConeT(3)] * n_robots
-        P = sparse.diags(np.concatenate([np.ones(n2), np.zeros(r)]), format="csc")
-        P.eliminate_zeros()
+        P = sparse.csc_array(
+            (np.ones(n2), np.arange(n2), np.r_[np.arange(n2 + 1), np.full(r, n2)]),
+            shape=(n2 + r, n2 + r),
+        )
         q = np.concatenate([-u_des.ravel(), np.full(r, SLACK_PENALTY)])
-        A = sparse.csc_matrix(A)
+        A = dense_to_csc(A)
         try:
             solver = clarabel.DefaultSolver(P, q, A, b, cones, self.settings)
             solution = solver.solve()
@@ -263,16 +271,11 @@ class SafetyFilter:
         u = x[:n2].reshape(u_des.shape)
         s = x[n2:]
         slack_max = float(s.max()) if r else 0.0
-        residual = G @ x[:n2] + s - h if r else np.zeros(0)
-        active = tuple(
-            name for (_, _, name), res in zip(keep, residual, strict=True) if res < ACTIVE_TOLERANCE
-        )
-        active += tuple(
-            f"speed({i})"
-            for i in range(n_robots)
-            if np.linalg.norm(u[i]) > self.u_max - ACTIVE_TOLERANCE
-        )
-        relaxed = slack_max > SLACK_TOLERANCE or bool(infeasible)
+        residual = G @ x[:n2] + s - h
+        active = tuple(names[residual < ACTIVE_TOLERANCE])
+        speed = np.linalg.norm(u, axis=1) > self.u_max - ACTIVE_TOLERANCE
+        active += tuple(f"speed({i})" for i in np.flatnonzero(speed))
+        relaxed = slack_max > SLACK_TOLERANCE or infeasible
         return u, QPStatus.RELAXED if relaxed else QPStatus.SOLVED, slack_max, active
 
     def _backtrack(self, positions, u, graph_margins, required):
