@@ -252,14 +252,19 @@ def plot_comparison(rows: list[dict], path: str | Path) -> None:
     fig, (ax_obj, ax_time, ax_ratio) = plt.subplots(1, 3, figsize=(16, 4.6))
     for planner in planners:
         style = PLANNER_STYLE[planner]
-        for ax, key in ((ax_obj, "objective"), (ax_time, "time_ms")):
-            series = _by(rows, planner, key)
-            sizes = np.array(list(series))
-            mean = np.array([np.mean(v) for v in series.values()])
-            std = np.array([np.std(v) for v in series.values()])
-            ax.plot(sizes, mean, label=planner, **style)
-            low = np.maximum(mean - std, mean * 1e-3) if key == "time_ms" else mean - std
-            ax.fill_between(sizes, low, mean + std, color=style["color"], alpha=0.15)
+        # Objective: mean with a standard-deviation band (the paper's Fig. 3). Time: median
+        # with the 25-75 % band, which a log axis shows honestly where one slow run would
+        # push mean - std below zero.
+        series = _by(rows, planner, "objective")
+        sizes = np.array(list(series))
+        mean = np.array([np.mean(v) for v in series.values()])
+        std = np.array([np.std(v) for v in series.values()])
+        ax_obj.plot(sizes, mean, label=planner, **style)
+        ax_obj.fill_between(sizes, mean - std, mean + std, color=style["color"], alpha=0.15)
+        times = _by(rows, planner, "time_ms")
+        q25, q50, q75 = np.array([np.percentile(v, [25, 50, 75]) for v in times.values()]).T
+        ax_time.plot(sizes, q50, label=planner, **style)
+        ax_time.fill_between(sizes, q25, q75, color=style["color"], alpha=0.15)
     for other in ("exhaustive", "nlp", "nlp-bounded"):
         series = _ratio_by_size(rows, "greedy", other)
         if series:
@@ -271,8 +276,8 @@ def plot_comparison(rows: list[dict], path: str | Path) -> None:
                 sizes, mean - std, mean + std, color=PLANNER_STYLE[other]["color"], alpha=0.15
             )
     ax_ratio.axhline(1.0, color="0.5", lw=0.8)
-    ax_obj.set_ylabel("objective f = tr(P̂) after one step [m²]")
-    ax_time.set_ylabel("computation time [ms]")
+    ax_obj.set_ylabel("objective f = tr(P̂) after one step [m²] (mean ± std)")
+    ax_time.set_ylabel("computation time [ms] (median, 25-75 %)")
     ax_time.set_yscale("log")
     ax_ratio.set_ylabel("objective ratio (per trial)")
     for ax in (ax_obj, ax_time, ax_ratio):
