@@ -98,8 +98,8 @@ def test_greedy_against_exhaustive_on_small_problems():
             assert greedy.objective == pytest.approx(exhaustive.objective, rel=1e-12)
         ratios.append(greedy.objective / exhaustive.objective)
     ratios = np.array(ratios)
-    assert ratios.mean() < 1.01  # within a few percent on average (measured: 1.0009)
-    assert ratios.max() < 1.10  # and in the worst case (measured: 1.034)
+    assert ratios.mean() < 1.01  # within a few percent on average
+    assert ratios.max() < 1.10  # and in the worst case (`safetrack bench --sections gap`)
 
 
 def test_random_is_seeded_and_uses_the_candidates():
