@@ -187,17 +187,35 @@ def bench_greedy_gap(n_problems: int = 200) -> dict:
     }
 
 
-def bench_loop(names=("paper-n4m5", "paper-n5m5", "paper-n6m5")) -> list[dict]:
-    """Median wall time per loop step, split into plan / safety / estimate."""
+def bench_loop(
+    names=("paper-n4m5", "paper-n5m5", "paper-n6m5"), backend: str = "kinematic"
+) -> list[dict]:
+    """The paper's settings: median wall time per loop step (plan / safety / estimate)
+    and the headline safety and tracking figures of the run."""
     from safetrack.config import load_scenario
     from safetrack.sim.loop import run_scenario
 
     rows = []
     for name in names:
-        metrics = run_scenario(load_scenario(name)).metrics[1:]
-        row = {"section": "loop", "scenario": name, "steps": len(metrics)}
+        result = run_scenario(load_scenario(name, backend=backend))
+        metrics = result.metrics[1:]
+        row = {"section": "loop", "scenario": name, "backend": backend, "steps": len(metrics)}
         for part in ("plan_ms", "safety_ms", "estimate_ms"):
             row[part] = float(np.median([m[part] for m in metrics]))
+        after3 = result.metrics[3:]
+        row.update(
+            min_lambda2_true=min(m["lambda2_true"] for m in metrics),
+            min_lambda2_est=min(m["lambda2_est"] for m in metrics),
+            min_dist_true=min(m["min_dist_true"] for m in metrics),
+            min_dist_true_after_3=min(m["min_dist_true"] for m in after3),
+            min_dist_est_after_3=min(m["min_dist_est"] for m in after3),
+            prior_sq_err_targets=result.metrics[0]["sq_err_targets"],
+            max_sq_err_targets_after_10=max(m["sq_err_targets"] for m in result.metrics[10:]),
+            final_sq_err_robots=result.metrics[-1]["sq_err_robots"],
+            final_sq_err_targets=result.metrics[-1]["sq_err_targets"],
+            relaxed=sum(m["qp_status"] == "relaxed" for m in metrics),
+            fallbacks=result.fallbacks,
+        )
         rows.append(row)
     return rows
 
@@ -269,8 +287,19 @@ def format_rows(rows: list[dict]) -> str:
             )
         elif row["section"] == "loop":
             lines.append(
-                f"loop {row['scenario']:11s} median per step: plan {row['plan_ms']:.2f} ms, "
-                f"safety {row['safety_ms']:.2f} ms, estimate {row['estimate_ms']:.2f} ms"
+                f"{row['backend']} {row['scenario']:11s} median per step: plan "
+                f"{row['plan_ms']:.2f} ms, safety {row['safety_ms']:.2f} ms, estimate "
+                f"{row['estimate_ms']:.2f} ms"
+            )
+            lines.append(
+                f"    min lambda2 true {row['min_lambda2_true']:.4f}, est "
+                f"{row['min_lambda2_est']:.4f}; min distance true {row['min_dist_true']:.2f} m "
+                f"(after step 3: true {row['min_dist_true_after_3']:.2f}, est "
+                f"{row['min_dist_est_after_3']:.2f}); target sq. error: prior "
+                f"{row['prior_sq_err_targets']:.0f}, max after step 10 "
+                f"{row['max_sq_err_targets_after_10']:.2f}, final "
+                f"{row['final_sq_err_targets']:.3f} (robots {row['final_sq_err_robots']:.3f}) m^2; "
+                f"QP relaxed {row['relaxed']}, fallbacks {row['fallbacks']}"
             )
         elif row["section"] == "quadrotor":
             lines.append(
