@@ -102,6 +102,9 @@ def iterated_update(
     """
     x_lin = prior_x
     prior_information = np.linalg.inv(prior_P) if iterations > 1 else None
+    done = np.zeros(prior_x.shape[0], dtype=bool)
+    previous = np.full(prior_x.shape[0], np.inf)
+    x_out, P_out = prior_x, prior_P
     for _ in range(iterations):
         r, H, var = measure(x_lin)
         innovation = r - np.einsum("bmn,bn->bm", H, prior_x - x_lin)
@@ -111,11 +114,22 @@ def iterated_update(
         step = x - x_lin
         mahalanobis2 = np.einsum("bi,bi->b", step, np.linalg.solve(P, step[..., None])[..., 0])
         x = _damped(x_lin, step, mahalanobis2, prior_x, prior_information, residual, var)
-        converged = np.all(mahalanobis2 < _ITERATION_TOLERANCE**2)
-        x_lin = x
-        if converged:
+        # A row stops when its step is negligible, or when, already inside the trusted
+        # region, its steps stop shrinking: with a robot almost on a target the softened
+        # Jacobian's Gauss-Newton map contracts slowly or cycles there, and iterating on
+        # moves the estimate by less than a posterior standard deviation.
+        stalled = (mahalanobis2 <= _TRUSTED_STEP**2) & (mahalanobis2 >= previous)
+        finished = ~done & ((mahalanobis2 < _ITERATION_TOLERANCE**2) | stalled)
+        if done.any():  # rows that stopped earlier keep the update they stopped with
+            x = np.where(done[:, None], x_out, x)
+            P = np.where(done[:, None, None], P_out, P)
+        x_out, P_out = x, P
+        done |= finished
+        previous = mahalanobis2
+        if done.all():
             break
-    return x_lin, P
+        x_lin = np.where(done[:, None], x_lin, x)
+    return x_out, P_out
 
 
 def _damped(x0, step, mahalanobis2, prior_x, prior_information, residual, var):
