@@ -19,10 +19,12 @@ measurement is re-linearised at the running posterior mean,
 each Gauss-Newton step damped so that the MAP cost does not grow, so that a first update
 from a very poor prior (P_T0 = 1000 I) does not diverge; one iteration is the ordinary EKF.
 
-The measurements of one robot-team update are mutually independent, so they are processed
-in groups (one group per observing robot) one after another. With a fixed linearisation
-point this equals the batch update exactly, at O(N) small solves instead of one of size
-2N^2.
+The measurements of one update are mutually independent, so their information adds up:
+each update sums it (for the robot team pair by pair, as a block Laplacian, never
+stacking the 2N^2 rows) and applies it as one Joseph-form update with a compressed
+pseudo-measurement of the state's size that carries exactly that information
+(:func:`compressed`). With a fixed linearisation point this equals the update with every
+original row.
 """
 
 from __future__ import annotations
@@ -85,20 +87,20 @@ def predict(belief: Belief, u: np.ndarray, model: SystemModel) -> Belief:
 def iterated_update(
     prior_x: np.ndarray,
     prior_P: np.ndarray,
-    measure: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
+    measure: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
     residual: Callable[[np.ndarray], np.ndarray],
     iterations: int,
-    linear_update: Callable = joseph_update,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Iterated, damped Kalman update, batched over a leading dimension B.
 
-    prior_x: (B, n), prior_P: (B, n, n). ``measure(x)`` returns, linearised at x, the
-    residual z - h(x) (B, m) (angles wrapped), the Jacobian H (B, m, n) and the noise
-    variances (B, m); masked rows are zero in H and r. ``residual(x)`` returns only the
-    first. With ``iterations`` = 1 this is the EKF. With more, each Gauss-Newton step is
-    damped (see :func:`_damped`), which keeps a first update from a very poor prior from
-    overshooting; the iteration stops early once converged. ``linear_update`` is the
-    Joseph-form update to apply (grouped for the robot team).
+    prior_x: (B, n), prior_P: (B, n, n). ``measure(x)`` returns the information of the
+    measurements linearised at x: Lambda = H^T R^-1 H (B, n, n) and eta = H^T R^-1 r
+    (B, n), r = z - h(x) with angles wrapped. Each update is one Joseph-form update with
+    the compressed pseudo-measurement of :func:`compressed`. ``residual(x)`` returns the whitened
+    residuals (z - h(x)) / sigma of every measurement, for the MAP cost. With
+    ``iterations`` = 1 this is the EKF. With more, each Gauss-Newton step is damped (see
+    :func:`_damped`), which keeps a first update from a very poor prior from overshooting;
+    the iteration stops early once converged.
     """
     x_lin = prior_x
     prior_information = np.linalg.inv(prior_P) if iterations > 1 else None
@@ -106,19 +108,20 @@ def iterated_update(
     previous = np.full(prior_x.shape[0], np.inf)
     x_out, P_out = prior_x, prior_P
     for _ in range(iterations):
-        r, H, var = measure(x_lin)
-        innovation = r - np.einsum("bmn,bn->bm", H, prior_x - x_lin)
-        x, P = linear_update(prior_x, prior_P, innovation, H, var)
+        Lambda, eta = measure(x_lin)
+        # Linearised at x_lin, the innovation at the prior is r - H (prior_x - x_lin).
+        y, H = compressed(Lambda, eta - np.einsum("bmn,bn->bm", Lambda, prior_x - x_lin))
+        x, P = joseph_update(prior_x, prior_P, y, H, np.ones_like(y))
         if prior_information is None:
             return x, P
         step = x - x_lin
         mahalanobis2 = np.einsum("bi,bi->b", step, np.linalg.solve(P, step[..., None])[..., 0])
-        x = _damped(x_lin, step, mahalanobis2, prior_x, prior_information, residual, var)
+        x = _damped(x_lin, step, mahalanobis2, prior_x, prior_information, residual)
         # A row stops when its step is negligible, or when, already inside the trusted
-        # region, its steps stop shrinking: with a robot almost on a target the softened
-        # Jacobian's Gauss-Newton map contracts slowly or cycles there, and iterating on
-        # moves the estimate by less than a posterior standard deviation.
-        stalled = (mahalanobis2 <= _TRUSTED_STEP**2) & (mahalanobis2 >= previous)
+        # region, its steps no longer halve: with a robot almost on a target the softened
+        # Jacobian's Gauss-Newton map contracts slowly or cycles there, and the update it
+        # stops with is still better linearised than the one-pass EKF's.
+        stalled = (mahalanobis2 <= _TRUSTED_STEP**2) & (mahalanobis2 >= 0.25 * previous)
         finished = ~done & ((mahalanobis2 < _ITERATION_TOLERANCE**2) | stalled)
         if done.any():  # rows that stopped earlier keep the update they stopped with
             x = np.where(done[:, None], x_out, x)
@@ -132,18 +135,18 @@ def iterated_update(
     return x_out, P_out
 
 
-def _damped(x0, step, mahalanobis2, prior_x, prior_information, residual, var):
+def _damped(x0, step, mahalanobis2, prior_x, prior_information, residual):
     """x0 + alpha * step per batch row: the full step if it is short (within
     ``_TRUSTED_STEP`` posterior standard deviations) or does not increase the MAP cost
-    (variances held at the linearisation point), else the first of alpha = 1/2, 1/4, ...
+    |x - prior_x|^2_{P^-1} + |whitened residual|^2, else the first of alpha = 1/2, 1/4, ...
     that lowers it. Where none does, the step is not a descent direction of the exact
     cost (the softened Jacobian's Gauss-Newton fixed point differs from the exact MAP
     point by O(s^2 / d^2)) and the full step is kept."""
 
     def cost(x):
         e = x - prior_x
-        r = residual(x)
-        return np.einsum("bi,bij,bj->b", e, prior_information, e) + np.sum(r * r / var, -1)
+        w = residual(x)
+        return np.einsum("bi,bij,bj->b", e, prior_information, e) + np.sum(w * w, -1)
 
     alpha = np.ones(x0.shape[0])
     if np.all(mahalanobis2 <= _TRUSTED_STEP**2):
@@ -163,56 +166,66 @@ def _damped(x0, step, mahalanobis2, prior_x, prior_information, residual, var):
     return x0 + alpha[:, None] * step
 
 
+def compressed(Lambda: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A pseudo-measurement (y, H) with unit noise carrying exactly the information
+    Lambda = H_z^T R^-1 H_z (B, n, n) and eta = H_z^T R^-1 r (B, n) of a set of linearised
+    measurements: H^T H = Lambda and H^T y = eta. A Kalman update with (y, H, I) equals
+    the update with every original row (both have posterior information P^-1 + Lambda and
+    the same mean), at the size of the state instead of the number of rows. Directions
+    without information become zero rows, which the Joseph update ignores."""
+    D, V = np.linalg.eigh(Lambda)
+    keep = D > 1e-12 * np.maximum(D.max(axis=-1, keepdims=True), 1e-300)
+    root = np.sqrt(np.where(keep, D, 1.0))
+    H = np.swapaxes(V, -1, -2) * np.where(keep, root, 0.0)[..., None]  # rows sqrt(D_k) v_k^T
+    y = np.where(keep, np.einsum("bnk,bn->bk", V, eta) / root, 0.0)
+    return y, H
+
+
 def update_robots(
     mean: np.ndarray, cov: np.ndarray, z: Measurements, model: SystemModel
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Robot-team update from GPS and robot-robot measurements.
+    """Robot-team update from GPS and every ordered pair's robot-robot measurement.
 
-    mean: (N, 2), cov: (2N, 2N) prior; returns the posterior in the same shapes. Rows are
-    grouped by observing robot i: its GPS fix, then its measurement of every robot j.
+    mean: (N, 2), cov: (2N, 2N) prior; returns the posterior in the same shapes. The 2N
+    GPS rows and m N (N - 1) pair rows are mutually independent; their information is
+    summed pair by pair (a block Laplacian, never the stacked H) and applied as one
+    compressed Joseph-form update of size 2N (:func:`compressed`).
     """
     n = mean.shape[0]
     sensor = model.robot_sensor
-    m = sensor.dim
-    group = 2 + n * m
-    gps_valid = z.gps_valid.astype(float)[:, None]
+    gps_valid = z.gps_valid.astype(float)[:, None]  # (N, 1)
     valid = z.robots_valid[..., None]  # (N, N, 1)
     idx = np.arange(n)
 
-    def measure(x):
+    def parts(x):
         positions = x[0].reshape(n, 2)
         delta = positions[None, :, :] - positions[:, None, :]  # (N, N, 2): j - i
-        J = sensor.jacobian(delta) * valid[..., None]  # (N, N, m, 2)
-        H = np.zeros((n, group, n, 2))
-        H[idx, 0:2, idx, :] = np.eye(2) * gps_valid[:, :, None]
-        H_rel = H[:, 2:].reshape(n, n, m, n, 2)  # a view: [i, j] is robot i's view of j
-        H_rel[idx[:, None], idx[None, :], :, idx[None, :], :] = J
-        H_rel[idx, :, :, idx, :] -= J
-        var_rel = np.where(valid, sensor.noise_variances(delta), 1.0)
-        var = np.concatenate([np.full((n, 2), model.gps_var), var_rel.reshape(n, -1)], axis=1)
-        return residual(x), H.reshape(1, n * group, 2 * n), var.reshape(1, -1)
+        var = np.where(valid, sensor.noise_variances(delta), 1.0)  # (N, N, m)
+        r = np.where(valid, sensor.residual(z.robots, sensor.h(delta)), 0.0)
+        return positions, delta, var, r
+
+    def measure(x):
+        positions, delta, var, r = parts(x)
+        J = sensor.jacobian(delta) * valid[..., None]  # (N, N, m, 2) d h_ij / d p_j
+        info = np.einsum("ijma,ijm,ijmb->ijab", J, 1.0 / var, J)  # (N, N, 2, 2)
+        grad = np.einsum("ijma,ijm->ija", J, r / var)  # (N, N, 2)
+        W = info + np.swapaxes(info, 0, 1)  # pairs (i, j) and (j, i) together
+        blocks = -W
+        blocks[idx, idx] = W.sum(axis=1)
+        blocks[idx, idx] += np.eye(2) * (gps_valid / model.gps_var)[:, :, None]
+        Lambda = blocks.transpose(0, 2, 1, 3).reshape(1, 2 * n, 2 * n)
+        # (E_j - E_i)^T J^T R^-1 r: +grad on the observed robot j, -grad on the observer i.
+        eta = grad.sum(axis=0) - grad.sum(axis=1)
+        eta += gps_valid * (z.gps - positions) / model.gps_var
+        return Lambda, eta.reshape(1, -1)
 
     def residual(x):
-        positions = x[0].reshape(n, 2)
-        delta = positions[None, :, :] - positions[:, None, :]
-        r_gps = (z.gps - positions) * gps_valid
-        r_rel = np.where(valid, sensor.residual(z.robots, sensor.h(delta)), 0.0)
-        return np.concatenate([r_gps, r_rel.reshape(n, -1)], axis=1).reshape(1, -1)
-
-    def grouped_update(x, P, innovation, H, var):
-        # Independent groups one after another; each group's innovation is moved from the
-        # prior to the running mean, which makes the sequence equal the batch update.
-        x_run, P_run = x, P
-        for i in range(n):
-            rows = slice(i * group, (i + 1) * group)
-            shifted = innovation[:, rows] - np.einsum("bmn,bn->bm", H[:, rows], x_run - x)
-            x_run, P_run = joseph_update(x_run, P_run, shifted, H[:, rows], var[:, rows])
-        return x_run, P_run
+        positions, _, var, r = parts(x)
+        w_gps = gps_valid * (z.gps - positions) / np.sqrt(model.gps_var)
+        return np.concatenate([w_gps.ravel(), (r / np.sqrt(var)).ravel()])[None]
 
     iterations = 1 if sensor.linear else model.ekf_iterations
-    x, P = iterated_update(
-        mean.reshape(1, -1), cov[None], measure, residual, iterations, grouped_update
-    )
+    x, P = iterated_update(mean.reshape(1, -1), cov[None], measure, residual, iterations)
     return x[0].reshape(n, 2), P[0]
 
 
@@ -237,11 +250,16 @@ def update_targets(
         H = np.zeros(delta.shape[:2] + (sensor.dim, d))
         H[..., :2] = sensor.jacobian(delta) * valid[..., None]
         var = np.where(valid, sensor.noise_variances(delta), 1.0)
-        return residual(x), H.reshape(n_targets, -1, d), var.reshape(n_targets, -1)
+        r = np.where(valid, sensor.residual(z_t, sensor.h(delta)), 0.0)
+        H, weight = H.reshape(n_targets, -1, d), 1.0 / var.reshape(n_targets, -1)
+        Lambda = np.einsum("bmi,bm,bmj->bij", H, weight, H)
+        return Lambda, np.einsum("bmi,bm->bi", H, weight * r.reshape(n_targets, -1))
 
     def residual(x):
         delta = x[:, None, :2] - robot_positions[None, :, :]
-        return np.where(valid, sensor.residual(z_t, sensor.h(delta)), 0.0).reshape(n_targets, -1)
+        r = np.where(valid, sensor.residual(z_t, sensor.h(delta)), 0.0)
+        var = np.where(valid, sensor.noise_variances(delta), 1.0)
+        return (r / np.sqrt(var)).reshape(n_targets, -1)
 
     iterations = 1 if sensor.linear else model.ekf_iterations
     return iterated_update(mean, cov, measure, residual, iterations)

@@ -35,8 +35,9 @@ from scipy.linalg import lapack
 from safetrack.estimation.belief import Belief
 from safetrack.models import SystemModel
 
-# Matrix size up to which trace_inverse_spd uses one batched numpy inverse.
-_SMALL = 40
+# Matrix size up to which trace_inverse_spd uses one batched numpy inverse (measured
+# crossover with the per-matrix Cholesky path on this project's 2-core machines: ~25).
+_SMALL = 24
 
 
 @dataclass(frozen=True)
