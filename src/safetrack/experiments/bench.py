@@ -339,6 +339,9 @@ SECTIONS = {
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5")
     ),
     "quadrotor": lambda quick: bench_quadrotor(2 if quick else 10),
+    "loop-quadrotor": lambda quick: bench_loop(
+        ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5"), "quadrotor"
+    ),
     "safety": lambda quick: bench_safety(10 if quick else 200, 10 if quick else 30),
 }
 
