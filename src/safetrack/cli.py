@@ -37,14 +37,20 @@ def _plan(args: argparse.Namespace) -> int:
     return 0
 
 
-def _progress(total: int, quiet: bool, description: str):
-    """A tqdm bar on a terminal (stderr), nothing otherwise; returns (update, close)."""
+def _progress(quiet: bool, description: str, unit: str):
+    """A tqdm bar on a terminal (stderr), none otherwise or with --quiet: returns
+    (update(done, total), close)."""
     if quiet or not sys.stderr.isatty():
         return None, lambda: None
     from tqdm import tqdm
 
-    bar = tqdm(total=total, desc=description, unit="step", leave=False)
-    return (lambda t: bar.update(1)), bar.close
+    bar = tqdm(desc=description, unit=unit, leave=False)
+
+    def update(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    return update, bar.close
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -56,9 +62,11 @@ def _run(args: argparse.Namespace) -> int:
         args.scenario, seed=args.seed, steps=args.steps, planner=args.planner, backend=args.backend
     )
     out = Path(args.out) if args.out else Path("results") / scenario.name
-    update, close = _progress(scenario.steps, args.quiet, scenario.name)
+    update, close = _progress(args.quiet, scenario.name, "step")
     try:
-        result = run_scenario(scenario, progress=update)
+        result = run_scenario(
+            scenario, progress=None if update is None else lambda t: update(t, scenario.steps)
+        )
     finally:
         close()
     write_run(result, out, animation=not args.no_animation)
@@ -121,7 +129,11 @@ def _compare(args: argparse.Namespace) -> int:
     planners = [p for p in args.planners.split(",") if p]
     executor = make_executor(args.executor, args.workers, args.scheduler)
     out = Path(args.out)
-    rows = compare(out, sizes, args.trials, planners, executor, progress=_counter(args.quiet))
+    update, close = _progress(args.quiet, "compare", "row")
+    try:
+        rows = compare(out, sizes, args.trials, planners, executor, progress=update)
+    finally:
+        close()
     table = summary_table(rows)
     write_text(out / "summary.md", table + "\n")
     plot_comparison(rows, out / "figures" / "fig3.png")
@@ -129,23 +141,6 @@ def _compare(args: argparse.Namespace) -> int:
         print(table)
         print(f"rows: {out / 'comparison.csv'}; figure: {out / 'figures' / 'fig3.png'}")
     return 0
-
-
-def _counter(quiet: bool):
-    """A progress callback (k, total) that draws a tqdm bar on a terminal."""
-    if quiet or not sys.stderr.isatty():
-        return None
-    from tqdm import tqdm
-
-    bar = tqdm(desc="compare", unit="row", leave=False)
-
-    def update(k: int, total: int) -> None:
-        bar.total = total
-        bar.update(1)
-        if k == total:
-            bar.close()
-
-    return update
 
 
 def _bench(args: argparse.Namespace) -> int:

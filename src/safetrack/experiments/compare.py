@@ -122,19 +122,18 @@ def read_rows(path: Path) -> list[dict]:
     return [_typed(row) for row in rows if row.get("status")]  # a torn last line is dropped
 
 
+_INTEGER_FIELDS = ("size", "trial", "evaluations")
+_TEXT_FIELDS = ("planner", "status")
+
+
 def _typed(row: dict) -> dict:
+    """A CSV row with its numbers parsed."""
     out = dict(row)
-    for key in ("size", "trial", "evaluations"):
-        out[key] = int(row[key])
-    for key in (
-        "objective",
-        "trace_robots",
-        "trace_targets",
-        "sq_err_robots",
-        "sq_err_targets",
-        "time_ms",
-    ):
-        out[key] = float(row[key])
+    for key in FIELDS:
+        if key in _INTEGER_FIELDS:
+            out[key] = int(row[key])
+        elif key not in _TEXT_FIELDS:
+            out[key] = float(row[key])
     return out
 
 

@@ -8,7 +8,7 @@ p0 + b(s) u, b(s) = 10 s^3 - 15 s^4 + 6 s^5, s = t / dt (at rest at both ends, p
 1.875 |u| / dt), with its velocity and acceleration as feed-forward, at a fixed
 altitude, through RotorPy's SE3 controller. Physics and control run at ``physics_hz``.
 The run starts on the ground: the altitude reference climbs from 0 during the first
-``takeoff_time`` seconds (smoothstep), while the planar reference already moves.
+``takeoff_time`` seconds (the same blend), while the planar reference already moves.
 
 RotorPy draws its motor noise from numpy's global random state; here that draw is made
 from the scenario's Generator instead (same model: Gaussian noise of ``motor_noise_std``
@@ -44,11 +44,6 @@ def min_jerk(s: float) -> tuple[float, float, float]:
         30 * s**2 - 60 * s**3 + 30 * s**4,
         60 * s - 180 * s**2 + 120 * s**3,
     )
-
-
-def smoothstep(s: float) -> tuple[float, float, float]:
-    """The same blend, used for the take-off climb."""
-    return min_jerk(s)
 
 
 if Multirotor is not None:
@@ -110,7 +105,7 @@ class QuadrotorRobots:
         return np.array([s["x"].copy() for s in self.states])
 
     def _altitude_reference(self, t: float) -> tuple[float, float, float]:
-        b, db, ddb = smoothstep(t / self.config.takeoff_time)
+        b, db, ddb = min_jerk(t / self.config.takeoff_time)  # the same blend for the climb
         T, h = self.config.takeoff_time, self.config.altitude
         return h * b, h * db / T, h * ddb / T**2
 
