@@ -87,20 +87,20 @@ def predict(belief: Belief, u: np.ndarray, model: SystemModel) -> Belief:
 def iterated_update(
     prior_x: np.ndarray,
     prior_P: np.ndarray,
-    measure: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    measure: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
     residual: Callable[[np.ndarray], np.ndarray],
     iterations: int,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Iterated, damped Kalman update, batched over a leading dimension B.
 
     prior_x: (B, n), prior_P: (B, n, n). ``measure(x)`` returns the information of the
-    measurements linearised at x: Lambda = H^T R^-1 H (B, n, n) and eta = H^T R^-1 r
-    (B, n), r = z - h(x) with angles wrapped. Each update is one Joseph-form update with
-    the compressed pseudo-measurement of :func:`compressed`. ``residual(x)`` returns the whitened
-    residuals (z - h(x)) / sigma of every measurement, for the MAP cost. With
-    ``iterations`` = 1 this is the EKF. With more, each Gauss-Newton step is damped (see
-    :func:`_damped`), which keeps a first update from a very poor prior from overshooting;
-    the iteration stops early once converged.
+    measurements linearised at x, Lambda = H^T R^-1 H (B, n, n) and eta = H^T R^-1 r
+    (B, n) with r = z - h(x) (angles wrapped), and the whitened residuals r / sigma
+    (B, m); ``residual(x)`` returns only the last, for the MAP cost. Each update is one
+    Joseph-form update with the compressed pseudo-measurement of :func:`compressed`.
+    With ``iterations`` = 1 this is the EKF. With more, each Gauss-Newton step is damped
+    (see :func:`_damped`), which keeps a first update from a very poor prior from
+    overshooting; the iteration stops early once converged.
     """
     x_lin = prior_x
     prior_information = np.linalg.inv(prior_P) if iterations > 1 else None
@@ -108,7 +108,7 @@ def iterated_update(
     previous = np.full(prior_x.shape[0], np.inf)
     x_out, P_out = prior_x, prior_P
     for _ in range(iterations):
-        Lambda, eta = measure(x_lin)
+        Lambda, eta, whitened = measure(x_lin)
         # Linearised at x_lin, the innovation at the prior is r - H (prior_x - x_lin).
         y, H = compressed(Lambda, eta - np.einsum("bmn,bn->bm", Lambda, prior_x - x_lin))
         x, P = joseph_update(prior_x, prior_P, y, H, np.ones_like(y))
@@ -116,7 +116,7 @@ def iterated_update(
             return x, P
         step = x - x_lin
         mahalanobis2 = np.einsum("bi,bi->b", step, np.linalg.solve(P, step[..., None])[..., 0])
-        x = _damped(x_lin, step, mahalanobis2, prior_x, prior_information, residual)
+        x = _damped(x_lin, step, mahalanobis2, prior_x, prior_information, residual, whitened)
         # A row stops when its step is negligible, or when, already inside the trusted
         # region, its steps no longer halve: with a robot almost on a target the softened
         # Jacobian's Gauss-Newton map contracts slowly or cycles there, and the update it
@@ -135,7 +135,7 @@ def iterated_update(
     return x_out, P_out
 
 
-def _damped(x0, step, mahalanobis2, prior_x, prior_information, residual):
+def _damped(x0, step, mahalanobis2, prior_x, prior_information, residual, whitened0):
     """x0 + alpha * step per batch row: the full step if it is short (within
     ``_TRUSTED_STEP`` posterior standard deviations) or does not increase the MAP cost
     |x - prior_x|^2_{P^-1} + |whitened residual|^2, else the first of alpha = 1/2, 1/4, ...
@@ -143,15 +143,15 @@ def _damped(x0, step, mahalanobis2, prior_x, prior_information, residual):
     cost (the softened Jacobian's Gauss-Newton fixed point differs from the exact MAP
     point by O(s^2 / d^2)) and the full step is kept."""
 
-    def cost(x):
+    def cost(x, w=None):
         e = x - prior_x
-        w = residual(x)
+        w = residual(x) if w is None else w
         return np.einsum("bi,bij,bj->b", e, prior_information, e) + np.sum(w * w, -1)
 
     alpha = np.ones(x0.shape[0])
     if np.all(mahalanobis2 <= _TRUSTED_STEP**2):
         return x0 + step
-    c0 = cost(x0)
+    c0 = cost(x0, whitened0)
     worse = (cost(x0 + step) > c0) & (mahalanobis2 > _TRUSTED_STEP**2)
     if worse.any():
         trial = np.where(worse, 0.5, 1.0)
@@ -217,12 +217,15 @@ def update_robots(
         # (E_j - E_i)^T J^T R^-1 r: +grad on the observed robot j, -grad on the observer i.
         eta = grad.sum(axis=0) - grad.sum(axis=1)
         eta += gps_valid * (z.gps - positions) / model.gps_var
-        return Lambda, eta.reshape(1, -1)
+        return Lambda, eta.reshape(1, -1), whiten(positions, var, r)
+
+    def whiten(positions, var, r):
+        w_gps = gps_valid * (z.gps - positions) / np.sqrt(model.gps_var)
+        return np.concatenate([w_gps.ravel(), (r / np.sqrt(var)).ravel()])[None]
 
     def residual(x):
         positions, _, var, r = parts(x)
-        w_gps = gps_valid * (z.gps - positions) / np.sqrt(model.gps_var)
-        return np.concatenate([w_gps.ravel(), (r / np.sqrt(var)).ravel()])[None]
+        return whiten(positions, var, r)
 
     iterations = 1 if sensor.linear else model.ekf_iterations
     x, P = iterated_update(mean.reshape(1, -1), cov[None], measure, residual, iterations)
@@ -245,20 +248,24 @@ def update_targets(
     valid = z.targets_valid.T[..., None]  # (M, N, 1)
     z_t = np.swapaxes(z.targets, 0, 1)  # (M, N, m)
 
-    def measure(x):
+    def parts(x):
         delta = x[:, None, :2] - robot_positions[None, :, :]  # (M, N, 2)
-        H = np.zeros(delta.shape[:2] + (sensor.dim, d))
-        H[..., :2] = sensor.jacobian(delta) * valid[..., None]
         var = np.where(valid, sensor.noise_variances(delta), 1.0)
         r = np.where(valid, sensor.residual(z_t, sensor.h(delta)), 0.0)
-        H, weight = H.reshape(n_targets, -1, d), 1.0 / var.reshape(n_targets, -1)
-        Lambda = np.einsum("bmi,bm,bmj->bij", H, weight, H)
-        return Lambda, np.einsum("bmi,bm->bi", H, weight * r.reshape(n_targets, -1))
+        return delta, var, r
+
+    def measure(x):
+        delta, var, r = parts(x)
+        J = sensor.jacobian(delta) * valid[..., None]  # (M, N, m, 2)
+        # The measurements inform positions only: the information sits in the p block.
+        Lambda = np.zeros((n_targets, d, d))
+        Lambda[:, :2, :2] = np.einsum("bkmi,bkm,bkmj->bij", J, 1.0 / var, J)
+        eta = np.zeros((n_targets, d))
+        eta[:, :2] = np.einsum("bkmi,bkm->bi", J, r / var)
+        return Lambda, eta, (r / np.sqrt(var)).reshape(n_targets, -1)
 
     def residual(x):
-        delta = x[:, None, :2] - robot_positions[None, :, :]
-        r = np.where(valid, sensor.residual(z_t, sensor.h(delta)), 0.0)
-        var = np.where(valid, sensor.noise_variances(delta), 1.0)
+        _, var, r = parts(x)
         return (r / np.sqrt(var)).reshape(n_targets, -1)
 
     iterations = 1 if sensor.linear else model.ekf_iterations

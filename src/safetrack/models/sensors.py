@@ -149,24 +149,24 @@ class RangeBearing(PairSensor):
 
     def h(self, delta):
         delta = np.asarray(delta, dtype=float)
-        parts = []
+        out = np.empty(delta.shape[:-1] + (self.dim,))
         if self.use_range:
-            parts.append(np.hypot(delta[..., 0], delta[..., 1]))
+            out[..., 0] = np.hypot(delta[..., 0], delta[..., 1])
         if self.use_bearing:
-            parts.append(np.arctan2(delta[..., 1], delta[..., 0]))
-        return np.stack(parts, axis=-1)
+            out[..., -1] = np.arctan2(delta[..., 1], delta[..., 0])
+        return out
 
     def jacobian(self, delta):
         delta = np.asarray(delta, dtype=float)
         dx, dy = delta[..., 0], delta[..., 1]
         ds2 = dx**2 + dy**2 + self.softening**2
-        rows = []
+        out = np.empty(delta.shape[:-1] + (self.dim, 2))
         if self.use_range:
             ds = np.sqrt(ds2)
-            rows.append(np.stack([dx / ds, dy / ds], axis=-1))
+            out[..., 0, 0], out[..., 0, 1] = dx / ds, dy / ds
         if self.use_bearing:
-            rows.append(np.stack([-dy / ds2, dx / ds2], axis=-1))
-        return np.stack(rows, axis=-2)
+            out[..., -1, 0], out[..., -1, 1] = -dy / ds2, dx / ds2
+        return out
 
     def _variances(self, d2):
         return (
@@ -177,8 +177,12 @@ class RangeBearing(PairSensor):
     def noise_variances(self, delta):
         delta = np.asarray(delta, dtype=float)
         var_range, var_bearing = self._variances(delta[..., 0] ** 2 + delta[..., 1] ** 2)
-        parts = [var_range] * self.use_range + [var_bearing] * self.use_bearing
-        return np.stack(parts, axis=-1)
+        out = np.empty(delta.shape[:-1] + (self.dim,))
+        if self.use_range:
+            out[..., 0] = var_range
+        if self.use_bearing:
+            out[..., -1] = var_bearing
+        return out
 
     def information(self, delta):
         # H^T R^-1 H = Delta Delta^T / (d_s^2 var_r) + Delta_perp Delta_perp^T / (d_s^4 var_b):
