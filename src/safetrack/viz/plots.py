@@ -328,6 +328,15 @@ def plot_3d(result, path: str | Path, steps: list[int] | None = None) -> None:
         ax.set_ylabel("y [m]")
         ax.set_zlabel("z [m]")
         ax.set_zlim(0, max(3.0, float(positions[..., 2].max()) * 1.2))
+        planar = np.concatenate(
+            [positions[..., :2].reshape(-1, 2), result.true_targets.reshape(-1, 2)]
+        )
+        center = (planar.min(axis=0) + planar.max(axis=0)) / 2
+        half = (planar.max(axis=0) - planar.min(axis=0)).max() / 2 + 1.0
+        ax.set_xlim(center[0] - half, center[0] + half)
+        ax.set_ylim(center[1] - half, center[1] + half)
+        ax.set_box_aspect((1, 1, 0.4))  # the flight altitude is small next to the area
+        ax.view_init(elev=22, azim=-60)
         ax.set_title(f"{result.scenario.name}: t = {t}")
         ax.legend(fontsize=7, loc="upper left")
     save(fig, path)
