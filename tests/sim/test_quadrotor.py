@@ -6,6 +6,7 @@ import pytest
 from safetrack.config import TargetMotionConfig, load_scenario
 from safetrack.sim.loop import run_scenario
 from safetrack.sim.metrics import TIMING_COLUMNS
+from safetrack.sim.output import write_run
 from safetrack.sim.quadrotor import QuadrotorRobots, UnicycleTargets
 from safetrack.sim.world import TargetTrajectories
 
@@ -54,8 +55,13 @@ def test_quadrotor_runs_are_deterministic():
 
 
 @pytest.mark.parametrize("name", ["paper-n4m5", "paper-n5m5", "paper-n6m5"])
-def test_short_quadrotor_run_of_each_paper_setting(name):
+def test_short_quadrotor_run_of_each_paper_setting(name, tmp_path):
     result = run_scenario(load_scenario(name, backend="quadrotor", steps=3))
+    write_run(result, tmp_path, animation=False)
+    header = (tmp_path / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"tracking_error_max", "altitude_min", "altitude_max"} <= set(header)
+    assert (tmp_path / "figures" / "view3d.png").stat().st_size > 1000
+    assert np.load(tmp_path / "trajectory.npz")["positions_3d"].shape[0] == 4
     rows = result.metrics
     assert all(row["lambda2_true"] > 0 for row in rows[1:])
     assert rows[-1]["sq_err_targets"] < 1e-2 * rows[0]["sq_err_targets"]
