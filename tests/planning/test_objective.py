@@ -5,9 +5,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from problems import random_problem
+from problems import random_problem, random_spd
 
 from safetrack.config import ModelConfig, load_problem
+from safetrack.estimation.belief import Belief
+from safetrack.models import SystemModel
+from safetrack.planning.objective import Objective
 from safetrack.planning.reference import ekf_objective
 
 GOLDEN = Path(__file__).parents[1] / "data" / "golden"
@@ -78,6 +81,45 @@ def test_position_independent_robot_block_is_computed_once():
     q = problem.belief.robot_mean + rng.uniform(-3, 3, (6, 4, 2))
     # alpha = 0: the relative sensor's information does not depend on the positions.
     cached = objective.robot_traces(q)
-    direct = objective.trace_inverse(objective.robot_information(q))
+    direct = objective.trace_of(objective.robot_information(q))
     np.testing.assert_allclose(cached, direct, rtol=1e-12)
     assert np.ptp(direct) < 1e-12 * direct[0]
+
+
+def test_isotropic_robot_block_is_reduced_with_the_same_values():
+    """P_R = A (x) I2 and the relative sensor: the N x N reduction gives the 2N x 2N values."""
+    rng = np.random.default_rng(8)
+    problem = random_problem(rng, 5, 3)
+    A = random_spd(rng, 5)
+    belief = Belief(
+        problem.belief.robot_mean,
+        np.kron(A, np.eye(2)),
+        problem.belief.target_mean,
+        problem.belief.target_cov,
+    )
+    reduced = Objective(belief, problem.model)
+    full = Objective(belief, problem.model, reduce_isotropic=False)
+    assert reduced.block == 1 and full.block == 2
+    assert Objective(problem.belief, problem.model).block == 2  # a general covariance
+    q = belief.robot_mean + rng.uniform(-2, 2, (20, 5, 2))
+    np.testing.assert_allclose(reduced.evaluate(q).total, full.evaluate(q).total, rtol=1e-12)
+    ekf = ekf_objective(belief, problem.model, q[0])
+    assert reduced.evaluate(q[:1]).trace_robots[0] == pytest.approx(ekf.trace_robots[0], rel=1e-9)
+    W = reduced.pair_weights(q[0][None])[0]
+    Lambda = reduced.assemble(W[None])[0]
+    traces, _, _ = reduced.robot_traces_moving(Lambda, W, q[0], 2, q[1:, 2])
+    robot_2_moved = np.repeat(q[:1], 19, axis=0)
+    robot_2_moved[:, 2] = q[1:, 2]
+    np.testing.assert_allclose(traces, full.robot_traces(robot_2_moved), rtol=1e-12)
+
+
+def test_closed_loop_keeps_the_robot_block_isotropic():
+    from safetrack.config import load_scenario
+    from safetrack.sim.loop import run_scenario
+
+    result = run_scenario(load_scenario("paper-n4m5", steps=6))
+    belief = Belief(
+        result.est_robots[-1], result.robot_cov[-1], result.est_targets[-1], result.target_cov[-1]
+    )
+    model = SystemModel.from_config(result.scenario.model)
+    assert Objective(belief, model).block == 1

@@ -53,6 +53,8 @@ class PairSensor(ABC):
     # information(-Delta) == information(Delta): true of every model here (each is a
     # quadratic form in Delta), so a pair's two ordered measurements inform alike.
     even: bool = True
+    # information(Delta) is a multiple of I2 (the planner can then work on N x N blocks).
+    isotropic: bool = False
 
     @abstractmethod
     def h(self, delta: np.ndarray) -> np.ndarray:
@@ -90,6 +92,7 @@ class Relative(PairSensor):
     dim = 2
     angular = (False, False)
     linear = True
+    isotropic = True
 
     def h(self, delta):
         return np.asarray(delta, dtype=float).copy()

@@ -75,6 +75,19 @@ def trace_inverse_2x2(Lambda: np.ndarray) -> np.ndarray:
     return (a + c) / (a * c - b * b)
 
 
+def isotropic_blocks(M: np.ndarray, tolerance: float = 1e-13) -> bool:
+    """Is the (2N, 2N) matrix M = A (x) I2 (every 2 x 2 block a multiple of I2), to
+    ``tolerance`` relative to its largest entry?"""
+    n = M.shape[0] // 2
+    B = M.reshape(n, 2, n, 2)
+    atol = tolerance * float(np.max(np.abs(M)))
+    return bool(
+        np.all(np.abs(B[:, 0, :, 1]) <= atol)
+        and np.all(np.abs(B[:, 1, :, 0]) <= atol)
+        and np.all(np.abs(B[:, 0, :, 0] - B[:, 1, :, 1]) <= atol)
+    )
+
+
 def _value(array: np.ndarray) -> np.ndarray:
     """Float values of a float or automatic-differentiation array (for masks)."""
     if array.dtype != object:
@@ -87,6 +100,13 @@ class Objective:
 
     Everything that does not depend on the hypothetical robot positions (the predicted
     priors and their inverses) is computed once here.
+
+    Isotropic robot block: when the robot sensor's information is a multiple of I2 (the
+    ``relative`` sensor) and the prior information is A (x) I2 (so it stays in the closed
+    loop from an isotropic P_R0: GPS, the relative sensor and the process noise are all
+    isotropic), Lambda_R = (A + L_w) (x) I2 and tr(Lambda_R^-1) = 2 tr((A + L_w)^-1):
+    the robot block is handled as N x N matrices (``block`` = 1) instead of 2N x 2N
+    (``block`` = 2), an eighth of the flops, with the same values.
     """
 
     def __init__(
@@ -95,6 +115,7 @@ class Objective:
         model: SystemModel,
         weights: tuple[float, float] = (1.0, 1.0),
         trace_inverse: Callable[[np.ndarray], np.ndarray] = trace_inverse_spd,
+        reduce_isotropic: bool = True,
     ):
         self.model = model
         self.n_robots = belief.n_robots
@@ -104,7 +125,10 @@ class Objective:
         robot_prior = belief.robot_cov + model.robot_process_var * np.eye(n2)
         gps = np.repeat(model.gps_mask(self.n_robots) / model.gps_var, 2)
         # Position-independent part of Lambda_R: prior information plus GPS.
-        self.robot_base_information = np.linalg.inv(robot_prior) + np.diag(gps)
+        base = np.linalg.inv(robot_prior) + np.diag(gps)
+        isotropic = reduce_isotropic and model.robot_sensor.isotropic and isotropic_blocks(base)
+        self.block = 1 if isotropic else 2  # the size of a robot's block of Lambda_R
+        self.robot_base_information = base[::2, ::2] if isotropic else base  # (bN, bN)
         target_mean, target_cov = model.target_motion.predict(belief.target_mean, belief.target_cov)
         self.target_positions = target_mean[:, :2]  # (M, 2) predicted means m_j
         # (M, 2, 2): inverse of the predicted position marginal (the Schur complement).
@@ -112,7 +136,7 @@ class Objective:
         self._fixed_robot_trace: float | None = None
         if model.robot_sensor.position_independent and model.sensing_range is None:
             zero = np.zeros((1, self.n_robots, 2))
-            self._fixed_robot_trace = float(self.trace_inverse(self.robot_information(zero))[0])
+            self._fixed_robot_trace = float(self.trace_of(self.robot_information(zero))[0])
 
     # -- targets ------------------------------------------------------------------------
     def target_pair_information(self, q: np.ndarray) -> np.ndarray:
@@ -131,7 +155,7 @@ class Objective:
 
     # -- robots -------------------------------------------------------------------------
     def pair_weights(self, q: np.ndarray) -> np.ndarray:
-        """W (K, N, N, 2, 2): the information of the ordered pairs (i, j) and (j, i)
+        """W (K, N, N, b, b): the information of the ordered pairs (i, j) and (j, i)
         together, for configurations q (K, N, 2); zero on the diagonal and out of range."""
         W = self.weights_between(q[:, :, None, :], q[:, None, :, :])
         idx = np.arange(self.n_robots)
@@ -139,8 +163,9 @@ class Objective:
         return W
 
     def weights_between(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Pair weights (..., 2, 2) of robots at p (..., 2) and q (..., 2), broadcast:
-        info(q - p) + info(p - q), zero where the two are out of sensing range."""
+        """Pair weights (..., b, b) of robots at p (..., 2) and q (..., 2), broadcast:
+        info(q - p) + info(p - q), zero where the two are out of sensing range (b =
+        ``block``: for an isotropic block the scalar of info = w I2)."""
         sensor = self.model.robot_sensor
         delta = q - p
         if sensor.even:
@@ -150,52 +175,58 @@ class Objective:
         if self.model.sensing_range is not None:
             in_range = self.model.in_range(_value(delta)).astype(float)
             W = W * in_range[..., None, None]
-        return W
+        return W[..., : self.block, : self.block]
 
     def assemble(self, W: np.ndarray) -> np.ndarray:
-        """Lambda_R (K, 2N, 2N) from pair weights W (K, N, N, 2, 2): the base information
+        """Lambda_R (K, bN, bN) from pair weights W (K, N, N, b, b): the base information
         plus the block Laplacian (diagonal blocks sum_j W_ij, off-diagonal -W_ij)."""
-        k, n = W.shape[0], self.n_robots
+        k, n, b = W.shape[0], self.n_robots, self.block
         laplacian = -W
         idx = np.arange(n)
         laplacian[:, idx, idx] = W.sum(axis=2)
-        laplacian = laplacian.transpose(0, 1, 3, 2, 4).reshape(k, 2 * n, 2 * n)
+        laplacian = laplacian.transpose(0, 1, 3, 2, 4).reshape(k, b * n, b * n)
         return self.robot_base_information + laplacian
 
     def robot_information(self, q: np.ndarray) -> np.ndarray:
-        """Lambda_R (K, 2N, 2N) for configurations q (K, N, 2)."""
+        """Lambda_R (K, bN, bN) for configurations q (K, N, 2): with an isotropic block
+        (b = 1) the N x N matrix A + L_w of Lambda_R = (A + L_w) (x) I2."""
         return self.assemble(self.pair_weights(q))
+
+    def trace_of(self, Lambda: np.ndarray) -> np.ndarray:
+        """tr(Lambda_R^-1) from robot_information's matrices (K, bN, bN)."""
+        return (2 // self.block) * self.trace_inverse(Lambda)
 
     def robot_traces(self, q: np.ndarray) -> np.ndarray:
         """tr(Lambda_R^-1), (K,), for configurations q (K, N, 2)."""
         if self._fixed_robot_trace is not None:
             return np.full(q.shape[0], self._fixed_robot_trace)
-        return self.trace_inverse(self.robot_information(q))
+        return self.trace_of(self.robot_information(q))
 
     def robot_traces_moving(
         self, Lambda: np.ndarray, W: np.ndarray, q: np.ndarray, i: int, positions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """tr(Lambda_R^-1), (K,), for the configuration q (N, 2) with robot i moved to each
-        of ``positions`` (K, 2), given q's own Lambda_R (2N, 2N) and pair weights W
-        (N, N, 2, 2). Equals ``robot_traces`` of those K configurations; only robot i's
+        of ``positions`` (K, 2), given q's own Lambda_R (bN, bN) and pair weights W
+        (N, N, b, b). Equals ``robot_traces`` of those K configurations; only robot i's
         pairs are rebuilt (O(K N) entries) before the K inverses. Also returns the K
-        moved Lambda_R (K, 2N, 2N) and robot i's new pair weights (K, N, 2, 2), so that a
+        moved Lambda_R (K, bN, bN) and robot i's new pair weights (K, N, b, b), so that a
         caller can keep Lambda and W current (None for the matrices when the robot block
         does not depend on positions)."""
         k, n = positions.shape[0], self.n_robots
-        W_i = self.weights_between(positions[:, None, :], q[None, :, :])  # (K, N, 2, 2)
+        W_i = self.weights_between(positions[:, None, :], q[None, :, :])  # (K, N, b, b)
         W_i[:, i] = 0.0  # robot i with every other robot j
         if self._fixed_robot_trace is not None:
             return np.full(k, self._fixed_robot_trace), None, W_i
         dW = W_i - W[i]  # the change of robot i's pairs
         moved = np.repeat(Lambda[None], k, axis=0)
-        blocks = moved.reshape(k, n, 2, n, 2)  # a view: blocks[:, a, :, b, :] is block (a, b)
+        b = self.block
+        blocks = moved.reshape(k, n, b, n, b)  # a view: blocks[:, p, :, r, :] is block (p, r)
         idx = np.arange(n)
         blocks[:, i, :, i, :] += dW.sum(axis=1)
         blocks[:, idx, :, idx, :] += np.swapaxes(dW, 0, 1)  # diagonal block of every j
         blocks[:, i, :, :, :] -= np.swapaxes(dW, 1, 2)
         blocks[:, :, :, i, :] -= dW
-        return self.trace_inverse(moved), moved, W_i
+        return self.trace_of(moved), moved, W_i
 
     # -- f --------------------------------------------------------------------------------
     def combine(self, trace_robots: np.ndarray, trace_targets: np.ndarray) -> ObjectiveValues:
