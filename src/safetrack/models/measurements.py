@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from safetrack.models import SystemModel
+from safetrack.models.sensors import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -59,5 +60,5 @@ def _draw(sensor, delta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     std = np.sqrt(sensor.noise_variances(delta))
     z = sensor.h(delta) + std * rng.standard_normal(std.shape)
     if any(sensor.angular):
-        z = np.where(np.array(sensor.angular), np.arctan2(np.sin(z), np.cos(z)), z)
+        z = np.where(np.array(sensor.angular), wrap_angle(z), z)
     return z

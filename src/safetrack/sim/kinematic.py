@@ -8,7 +8,7 @@ import numpy as np
 class KinematicRobots:
     """True robot positions (N, 2) m advanced by single-integrator kinematics."""
 
-    def __init__(self, positions: np.ndarray, process_std: float, dt: float = 1.0):
+    def __init__(self, positions: np.ndarray, process_std: float):
         self.positions = np.array(positions, dtype=float)
         self.process_std = process_std
 

@@ -90,4 +90,4 @@ def make_backend(scenario: Scenario, positions: np.ndarray, model: SystemModel):
         return QuadrotorRobots(positions, scenario)
     from safetrack.sim.kinematic import KinematicRobots
 
-    return KinematicRobots(positions, np.sqrt(model.robot_process_var), scenario.dt)
+    return KinematicRobots(positions, np.sqrt(model.robot_process_var))
