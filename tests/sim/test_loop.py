@@ -77,3 +77,11 @@ def test_waypoint_targets_follow_their_route():
     np.testing.assert_allclose(path[2], [[3.0, 3.0]])
     # Reached the last waypoint with 1 m to spare, then headed back to the first.
     np.testing.assert_allclose(path[3], [[3.0, 3.0]])
+
+
+def test_robot_filter_is_consistent(paper_run):
+    """The robot EKF is linear-Gaussian: its mean NEES per dimension is ~1. (The target
+    filter's is 3-7 on these runs: the decoupled EKF treats robot positions as known.)"""
+    nees = [row["nees_robots"] for row in paper_run.metrics[1:]]
+    assert 0.5 < np.mean(nees) < 2.0
+    assert all(np.isfinite(row["nees_targets"]) for row in paper_run.metrics)

@@ -27,6 +27,8 @@ COLUMNS = (
     "qp_scale",
     "qp_slack",
     "qp_active",
+    "nees_robots",
+    "nees_targets",
 )
 
 # Columns that measure wall time and so differ between otherwise identical runs.
@@ -37,7 +39,16 @@ def estimate_metrics(
     belief: Belief, true_robots: np.ndarray, true_targets: np.ndarray, comm_range: float
 ) -> dict:
     """Errors, traces and the estimated/true graph of one step (nominal graph, m = 0)."""
+    e_r = (belief.robot_mean - true_robots).reshape(-1)
+    e_t = belief.target_positions - true_targets  # (M, 2)
+    P_t = belief.target_position_cov
     return {
+        # Normalised estimation error squared, per dimension: ~1 for a consistent filter.
+        "nees_robots": float(e_r @ np.linalg.solve(belief.robot_cov, e_r)) / e_r.size,
+        "nees_targets": float(
+            np.einsum("mi,mi->", e_t, np.linalg.solve(P_t, e_t[..., None])[..., 0])
+        )
+        / e_t.size,
         "sq_err_robots": float(np.sum((belief.robot_mean - true_robots) ** 2)),
         "sq_err_targets": float(np.sum((belief.target_positions - true_targets) ** 2)),
         "trace_robots": float(np.trace(belief.robot_cov)),

@@ -45,6 +45,11 @@ def summary(result: RunResult) -> dict:
             "true": finite_min(col("min_dist_true")),
         },
         "plan_ms": {"mean": float(np.mean(plan_ms)), "max": float(np.max(plan_ms))},
+        # Mean NEES per dimension over the steps after the first update (1 = consistent).
+        "mean_nees": {
+            "robots": float(np.mean(col("nees_robots"))),
+            "targets": float(np.mean(col("nees_targets"))),
+        },
         "qp": {status: statuses.count(status) for status in sorted(set(statuses))},
         "backend": result.backend_metrics.get("summary", {}),
     }
