@@ -181,53 +181,72 @@ def compressed(Lambda: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndar
     return y, H
 
 
+def robot_terms(
+    positions: np.ndarray, z: Measurements, model: SystemModel
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The GPS and robot-pair measurements linearised at robot positions (N, 2):
+    information Lambda (2N, 2N), eta (2N,) and the whitened residuals. Each ordered pair
+    (i observes j) has H = J (E_j - E_i); the pairs' information sums to a block
+    Laplacian, so the 2N^2 stacked rows are never formed."""
+    n = positions.shape[0]
+    sensor = model.robot_sensor
+    gps_valid = z.gps_valid.astype(float)[:, None]  # (N, 1)
+    valid = z.robots_valid[..., None]  # (N, N, 1)
+    delta = positions[None, :, :] - positions[:, None, :]  # (N, N, 2): j - i
+    var = np.where(valid, sensor.noise_variances(delta), 1.0)  # (N, N, m)
+    r = np.where(valid, sensor.residual(z.robots, sensor.h(delta)), 0.0)
+    J = sensor.jacobian(delta) * valid[..., None]  # (N, N, m, 2) d h_ij / d p_j
+    info = np.einsum("ijma,ijm,ijmb->ijab", J, 1.0 / var, J)  # (N, N, 2, 2)
+    grad = np.einsum("ijma,ijm->ija", J, r / var)  # (N, N, 2)
+    W = info + np.swapaxes(info, 0, 1)  # pairs (i, j) and (j, i) together
+    idx = np.arange(n)
+    blocks = -W
+    blocks[idx, idx] = W.sum(axis=1)
+    blocks[idx, idx] += np.eye(2) * (gps_valid / model.gps_var)[:, :, None]
+    Lambda = blocks.transpose(0, 2, 1, 3).reshape(2 * n, 2 * n)
+    # (E_j - E_i)^T J^T R^-1 r: +grad on the observed robot j, -grad on the observer i.
+    eta = grad.sum(axis=0) - grad.sum(axis=1) + gps_valid * (z.gps - positions) / model.gps_var
+    w_gps = gps_valid * (z.gps - positions) / np.sqrt(model.gps_var)
+    whitened = np.concatenate([w_gps.ravel(), (r / np.sqrt(var)).ravel()])
+    return Lambda, eta.reshape(-1), whitened
+
+
+def target_terms(
+    target_positions: np.ndarray, robot_positions: np.ndarray, z: Measurements, model: SystemModel
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every robot's measurement of every target, linearised at target positions (M, 2)
+    and robot positions (N, 2): per pair the information J^T R^-1 J (M, N, 2, 2) and
+    J^T R^-1 r (M, N, 2) on the target's position (on the robot's they are the same and
+    the negative), and the whitened residuals (M, N m)."""
+    sensor = model.target_sensor
+    valid = z.targets_valid.T[..., None]  # (M, N, 1)
+    delta = target_positions[:, None, :] - robot_positions[None, :, :]  # (M, N, 2)
+    var = np.where(valid, sensor.noise_variances(delta), 1.0)
+    r = np.where(valid, sensor.residual(np.swapaxes(z.targets, 0, 1), sensor.h(delta)), 0.0)
+    J = sensor.jacobian(delta) * valid[..., None]  # (M, N, m, 2)
+    info = np.einsum("bkmi,bkm,bkmj->bkij", J, 1.0 / var, J)
+    grad = np.einsum("bkmi,bkm->bki", J, r / var)
+    return info, grad, (r / np.sqrt(var)).reshape(target_positions.shape[0], -1)
+
+
 def update_robots(
     mean: np.ndarray, cov: np.ndarray, z: Measurements, model: SystemModel
 ) -> tuple[np.ndarray, np.ndarray]:
     """Robot-team update from GPS and every ordered pair's robot-robot measurement.
 
-    mean: (N, 2), cov: (2N, 2N) prior; returns the posterior in the same shapes. The 2N
-    GPS rows and m N (N - 1) pair rows are mutually independent; their information is
-    summed pair by pair (a block Laplacian, never the stacked H) and applied as one
-    compressed Joseph-form update of size 2N (:func:`compressed`).
+    mean: (N, 2), cov: (2N, 2N) prior; returns the posterior in the same shapes, by one
+    compressed Joseph-form update of size 2N (:func:`robot_terms`, :func:`compressed`).
     """
     n = mean.shape[0]
-    sensor = model.robot_sensor
-    gps_valid = z.gps_valid.astype(float)[:, None]  # (N, 1)
-    valid = z.robots_valid[..., None]  # (N, N, 1)
-    idx = np.arange(n)
-
-    def parts(x):
-        positions = x[0].reshape(n, 2)
-        delta = positions[None, :, :] - positions[:, None, :]  # (N, N, 2): j - i
-        var = np.where(valid, sensor.noise_variances(delta), 1.0)  # (N, N, m)
-        r = np.where(valid, sensor.residual(z.robots, sensor.h(delta)), 0.0)
-        return positions, delta, var, r
 
     def measure(x):
-        positions, delta, var, r = parts(x)
-        J = sensor.jacobian(delta) * valid[..., None]  # (N, N, m, 2) d h_ij / d p_j
-        info = np.einsum("ijma,ijm,ijmb->ijab", J, 1.0 / var, J)  # (N, N, 2, 2)
-        grad = np.einsum("ijma,ijm->ija", J, r / var)  # (N, N, 2)
-        W = info + np.swapaxes(info, 0, 1)  # pairs (i, j) and (j, i) together
-        blocks = -W
-        blocks[idx, idx] = W.sum(axis=1)
-        blocks[idx, idx] += np.eye(2) * (gps_valid / model.gps_var)[:, :, None]
-        Lambda = blocks.transpose(0, 2, 1, 3).reshape(1, 2 * n, 2 * n)
-        # (E_j - E_i)^T J^T R^-1 r: +grad on the observed robot j, -grad on the observer i.
-        eta = grad.sum(axis=0) - grad.sum(axis=1)
-        eta += gps_valid * (z.gps - positions) / model.gps_var
-        return Lambda, eta.reshape(1, -1), whiten(positions, var, r)
-
-    def whiten(positions, var, r):
-        w_gps = gps_valid * (z.gps - positions) / np.sqrt(model.gps_var)
-        return np.concatenate([w_gps.ravel(), (r / np.sqrt(var)).ravel()])[None]
+        Lambda, eta, whitened = robot_terms(x[0].reshape(n, 2), z, model)
+        return Lambda[None], eta[None], whitened[None]
 
     def residual(x):
-        positions, _, var, r = parts(x)
-        return whiten(positions, var, r)
+        return robot_terms(x[0].reshape(n, 2), z, model)[2][None]
 
-    iterations = 1 if sensor.linear else model.ekf_iterations
+    iterations = 1 if model.robot_sensor.linear else model.ekf_iterations
     x, P = iterated_update(mean.reshape(1, -1), cov[None], measure, residual, iterations)
     return x[0].reshape(n, 2), P[0]
 
@@ -244,31 +263,20 @@ def update_targets(
     mean: (M, d), cov: (M, d, d) prior; robot_positions: (N, 2), taken as known.
     """
     n_targets, d = mean.shape
-    sensor = model.target_sensor
-    valid = z.targets_valid.T[..., None]  # (M, N, 1)
-    z_t = np.swapaxes(z.targets, 0, 1)  # (M, N, m)
-
-    def parts(x):
-        delta = x[:, None, :2] - robot_positions[None, :, :]  # (M, N, 2)
-        var = np.where(valid, sensor.noise_variances(delta), 1.0)
-        r = np.where(valid, sensor.residual(z_t, sensor.h(delta)), 0.0)
-        return delta, var, r
 
     def measure(x):
-        delta, var, r = parts(x)
-        J = sensor.jacobian(delta) * valid[..., None]  # (M, N, m, 2)
+        info, grad, whitened = target_terms(x[:, :2], robot_positions, z, model)
         # The measurements inform positions only: the information sits in the p block.
         Lambda = np.zeros((n_targets, d, d))
-        Lambda[:, :2, :2] = np.einsum("bkmi,bkm,bkmj->bij", J, 1.0 / var, J)
+        Lambda[:, :2, :2] = info.sum(axis=1)
         eta = np.zeros((n_targets, d))
-        eta[:, :2] = np.einsum("bkmi,bkm->bi", J, r / var)
-        return Lambda, eta, (r / np.sqrt(var)).reshape(n_targets, -1)
+        eta[:, :2] = grad.sum(axis=1)
+        return Lambda, eta, whitened
 
     def residual(x):
-        _, var, r = parts(x)
-        return (r / np.sqrt(var)).reshape(n_targets, -1)
+        return target_terms(x[:, :2], robot_positions, z, model)[2]
 
-    iterations = 1 if sensor.linear else model.ekf_iterations
+    iterations = 1 if model.target_sensor.linear else model.ekf_iterations
     return iterated_update(mean, cov, measure, residual, iterations)
 
 
