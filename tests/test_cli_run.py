@@ -104,7 +104,7 @@ BAD = [
         "robots.initial_cov: must be positive definite",
     ),
     ("planner", mutate(("planner", "kind"), "magic"), "planner.kind: unknown planner"),
-    ("estimator", mutate(("model", "estimator"), "joint"), "model.estimator: only 'decoupled'"),
+    ("estimator", mutate(("model", "estimator"), "kalman"), "model.estimator: Input should be"),
 ]
 
 

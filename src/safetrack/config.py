@@ -476,8 +476,6 @@ def check_scenario(scenario: Scenario, where: str) -> None:
                 fail("targets.motion.waypoints: each route is a non-empty list of [x, y]")
     if any(i >= n for i in scenario.model.gps_denied):
         fail(f"model.gps_denied: indices must be below the {n} robots")
-    if scenario.model.estimator != "decoupled":
-        fail("model.estimator: only 'decoupled' (the paper's EKF) is implemented so far")
     if scenario.safety.enabled and robots is not None and n > 1:
         from safetrack.safety.connectivity import algebraic_connectivity, min_distance
 

@@ -15,12 +15,15 @@ class Belief:
     robot_cov: (2N, 2N) m^2, full (relative measurements correlate robots)
     target_mean: (M, d) target states, d = 2 (p) or 4 (p, v)
     target_cov: (M, d, d), one block per target (targets are mutually independent)
+    joint_cov: ((2N + M d), (2N + M d)) or None: the full covariance of the joint EKF,
+        whose robot_cov and target_cov are then its marginal blocks
     """
 
     robot_mean: np.ndarray
     robot_cov: np.ndarray
     target_mean: np.ndarray
     target_cov: np.ndarray
+    joint_cov: np.ndarray | None = None
 
     @property
     def n_robots(self) -> int:

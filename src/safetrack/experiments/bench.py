@@ -244,6 +244,36 @@ def bench_quadrotor(steps: int = 10) -> list[dict]:
     return rows
 
 
+def bench_nees(episodes: int = 40, steps: int = 30) -> list[dict]:
+    """Consistency of the two estimators: mean NEES per dimension (1 = consistent) and
+    mean squared errors after step 5, over the paper settings and random episodes."""
+    from safetrack.config import load_scenario
+    from safetrack.experiments.episodes import random_episode
+    from safetrack.sim.loop import run_scenario
+
+    rows = []
+    for estimator in ("decoupled", "joint"):
+        scenarios = [load_scenario(name) for name in ("paper-n4m5", "paper-n5m5", "paper-n6m5")]
+        scenarios += [random_episode(seed, steps, 2.0) for seed in range(episodes)]
+        values = {k: [] for k in ("nees_robots", "nees_targets", "sq_err_robots", "sq_err_targets")}
+        start = time.perf_counter()
+        for scenario in scenarios:
+            model = scenario.model.model_copy(update={"estimator": estimator})
+            for row in run_scenario(scenario.model_copy(update={"model": model})).metrics[5:]:
+                for key in values:
+                    values[key].append(row[key])
+        rows.append(
+            {
+                "section": "nees",
+                "estimator": estimator,
+                "runs": len(scenarios),
+                "wall_s": time.perf_counter() - start,
+                **{f"mean_{k}": float(np.mean(v)) for k, v in values.items()},
+            }
+        )
+    return rows
+
+
 def bench_safety(episodes: int = 200, steps: int = 30) -> list[dict]:
     """Random closed-loop episodes with margins on (kappa = 2) and off (kappa = 0)."""
     from safetrack.experiments.episodes import safety_statistics
@@ -301,6 +331,14 @@ def format_rows(rows: list[dict]) -> str:
                 f"{row['final_sq_err_targets']:.3f} (robots {row['final_sq_err_robots']:.3f}) m^2; "
                 f"QP relaxed {row['relaxed']}, fallbacks {row['fallbacks']}"
             )
+        elif row["section"] == "nees":
+            lines.append(
+                f"estimator {row['estimator']:9s} over {row['runs']} runs (steps >= 5): mean NEES "
+                f"per dimension robots {row['mean_nees_robots']:.2f}, targets "
+                f"{row['mean_nees_targets']:.2f}; mean squared error robots "
+                f"{row['mean_sq_err_robots']:.3f}, targets {row['mean_sq_err_targets']:.3f} m^2 "
+                f"({row['wall_s']:.0f} s)"
+            )
         elif row["section"] == "quadrotor":
             lines.append(
                 f"quadrotor {row['scenario']:11s} {row['simulated_s']:.0f} s simulated in "
@@ -338,6 +376,7 @@ SECTIONS = {
     "loop": lambda quick: bench_loop(
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5")
     ),
+    "nees": lambda quick: bench_nees(2 if quick else 40, 10 if quick else 30),
     "quadrotor": lambda quick: bench_quadrotor(2 if quick else 10),
     "loop-quadrotor": lambda quick: bench_loop(
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5"), "quadrotor"

@@ -22,7 +22,7 @@ import numpy as np
 
 from safetrack.config import PlannerConfig, load_scenario, validate
 from safetrack.errors import InputError
-from safetrack.estimation.ekf import DecoupledEKF
+from safetrack.estimation import make_estimator
 from safetrack.models import SystemModel
 from safetrack.planning import PlanningProblem, get_planner
 from safetrack.planning.candidates import candidate_inputs
@@ -79,7 +79,7 @@ def run_task(task: Task, scenario_name: str = "single-step") -> dict:
     )
     model = SystemModel.from_config(scenario.model, scenario.dt)
     world = World(scenario, model, world_rng)
-    ekf = DecoupledEKF(model)
+    ekf = make_estimator(model)
     belief = ekf.update(initial_belief(scenario, model, world, world_rng), world.measure(world_rng))
     candidates = candidate_inputs(scenario.planner.candidates)
     problem = PlanningProblem(belief, model, scenario.planner, candidates, scenario.seed)

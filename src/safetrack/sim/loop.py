@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from safetrack.config import Scenario, covariance_from
+from safetrack.estimation import make_estimator
 from safetrack.estimation.belief import Belief
-from safetrack.estimation.ekf import DecoupledEKF
 from safetrack.models import SystemModel
 from safetrack.planning import PlanningProblem, get_planner
 from safetrack.planning.candidates import candidate_inputs
@@ -85,7 +85,7 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
     model = SystemModel.from_config(scenario.model, scenario.dt)
     world = World(scenario, model, rng)
     belief = initial_belief(scenario, model, world, rng)
-    ekf = DecoupledEKF(model)
+    ekf = make_estimator(model)
     planner = get_planner(scenario.planner)
     candidates = candidate_inputs(scenario.planner.candidates, _magnitude(scenario))
     safety = SafetyFilter(scenario.safety, scenario.robots.u_max)
