@@ -74,7 +74,7 @@ def test_joseph_form_equals_short_form_for_the_optimal_gain():
     np.testing.assert_allclose(P_joseph[0], (np.eye(6) - K @ H[0]) @ P[0], atol=1e-12)
 
 
-def test_grouped_robot_update_equals_one_batch_update():
+def test_compressed_robot_update_equals_one_stacked_update():
     rng = np.random.default_rng(4)
     model = SystemModel.from_config(ModelConfig())
     belief = random_belief(rng, 3, 0)
