@@ -83,10 +83,9 @@ class PlanResult:
     evaluations: int  # objective evaluations the decision used
     time_ms: float  # wall time of the decision, objective set-up included
     status: PlanStatus = PlanStatus.OK
-    iterations: int | None = None  # a continuous solver's iterations, if it reports them
 
     def to_json(self) -> dict:
-        out = {
+        return {
             "planner": self.planner,
             "controls": self.controls.tolist(),
             "objective": self.objective,
@@ -96,9 +95,6 @@ class PlanResult:
             "time_ms": self.time_ms,
             "status": self.status.value,
         }
-        if self.iterations is not None:
-            out["iterations"] = self.iterations
-        return out
 
 
 class Planner(ABC):
