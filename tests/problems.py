@@ -10,6 +10,15 @@ from safetrack.models import SystemModel
 from safetrack.planning import PlanningProblem
 from safetrack.planning.candidates import candidate_inputs
 
+# Model variants that exercise every branch of the objective and the filters.
+MODEL_VARIANTS = {
+    "default": ModelConfig(),
+    "constant_velocity": ModelConfig(target_model="constant_velocity"),
+    "range_bearing_between_robots": ModelConfig(robot_sensor="range_bearing"),
+    "bearing_only_targets": ModelConfig(target_sensor="bearing_only"),
+    "sensing_range_and_no_gps": ModelConfig(sensing_range=6.0, gps_denied=[0]),
+}
+
 
 def random_spd(rng: np.random.Generator, n: int, scale: float = 1.0) -> np.ndarray:
     A = rng.standard_normal((n, n))
@@ -39,14 +48,27 @@ def random_problem(
     magnitude: float = 1.5,
     headings: int = 8,
     model: ModelConfig | None = None,
+    isotropic: bool = False,
+    include_zero: bool = True,
 ) -> PlanningProblem:
     model = model or ModelConfig()
     d = 4 if model.target_model == "constant_velocity" else 2
     planner = PlannerConfig(
-        kind=kind, candidates=CandidatesConfig(magnitude=magnitude, headings=headings)
+        kind=kind,
+        candidates=CandidatesConfig(
+            magnitude=magnitude, headings=headings, include_zero=include_zero
+        ),
     )
+    belief = random_belief(rng, n, m, d)
+    if isotropic:  # P_R = A (x) I2: the planner's N x N reduction of the robot block applies
+        belief = Belief(
+            belief.robot_mean,
+            np.kron(random_spd(rng, n), np.eye(2)),
+            belief.target_mean,
+            belief.target_cov,
+        )
     return PlanningProblem(
-        belief=random_belief(rng, n, m, d),
+        belief=belief,
         model=SystemModel.from_config(model),
         planner=planner,
         candidates=candidate_inputs(planner.candidates),

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from problems import random_problem, random_spd
+from problems import MODEL_VARIANTS, random_problem, random_spd
 
 from safetrack.config import ModelConfig, load_problem
 from safetrack.estimation.belief import Belief
@@ -29,20 +29,11 @@ def test_zero_input_objective_matches_golden(case):
     assert value == pytest.approx(expected["zero_input_objective"], rel=1e-9)
 
 
-MODELS = {
-    "default": ModelConfig(),
-    "constant_velocity": ModelConfig(target_model="constant_velocity"),
-    "range_bearing_between_robots": ModelConfig(robot_sensor="range_bearing"),
-    "bearing_only_targets": ModelConfig(target_sensor="bearing_only"),
-    "sensing_range_and_no_gps": ModelConfig(sensing_range=6.0, gps_denied=[0]),
-}
-
-
-@pytest.mark.parametrize("name", list(MODELS))
+@pytest.mark.parametrize("name", list(MODEL_VARIANTS))
 def test_information_form_equals_joseph_form_ekf(name):
     rng = np.random.default_rng(11)
     for n, m in [(1, 1), (2, 3), (4, 2)]:
-        problem = random_problem(rng, n, m, model=MODELS[name])
+        problem = random_problem(rng, n, m, model=MODEL_VARIANTS[name])
         for _ in range(5):
             q = problem.belief.robot_mean + rng.uniform(-1.5, 1.5, (n, 2))
             values = problem.objective().evaluate(q[None])
@@ -107,7 +98,9 @@ def test_isotropic_robot_block_is_reduced_with_the_same_values():
     assert reduced.evaluate(q[:1]).trace_robots[0] == pytest.approx(ekf.trace_robots[0], rel=1e-9)
     W = reduced.pair_weights(q[0][None])[0]
     Lambda = reduced.assemble(W[None])[0]
-    traces, _, _ = reduced.robot_traces_moving(Lambda, W, q[0], 2, q[1:, 2])
+    W_2 = reduced.weights_between(q[1:, 2][:, None, :], q[0][None])  # robot 2 moved, (19, N)
+    W_2[:, 2] = 0.0
+    traces, _ = reduced.robot_traces_moving(Lambda, 2, W_2 - W[2])
     robot_2_moved = np.repeat(q[:1], 19, axis=0)
     robot_2_moved[:, 2] = q[1:, 2]
     np.testing.assert_allclose(traces, full.robot_traces(robot_2_moved), rtol=1e-12)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from problems import random_problem
+from problems import MODEL_VARIANTS, random_problem
 
 from safetrack.config import load_problem
 from safetrack.errors import PlanningError
@@ -61,15 +61,29 @@ def test_greedy_objective_is_f_at_its_controls():
     assert result.objective == pytest.approx(f, rel=1e-12)
 
 
-def test_batched_and_one_at_a_time_greedy_decide_the_same():
-    for seed in range(10):
+GREEDY_VARIANTS = [
+    *[(name, {}) for name in MODEL_VARIANTS],
+    ("default", {"isotropic": True}),  # the N x N robot block
+    ("sensing_range_and_no_gps", {"isotropic": True}),
+    ("default", {"include_zero": False}),
+    ("default", {"isotropic": True, "headings": 16}),
+]
+
+
+@pytest.mark.parametrize(("name", "options"), GREEDY_VARIANTS)
+def test_batched_and_one_at_a_time_greedy_decide_the_same(name, options):
+    """The batched greedy against Algorithm 1 as written (every candidate's f from the
+    EKF's own covariance update): the same controls and f to 1e-12 relative."""
+    for seed in range(6):
         rng = np.random.default_rng(seed)
-        problem = random_problem(rng, 5, 4)
+        problem = random_problem(rng, 5, 4, model=MODEL_VARIANTS[name], **options)
         batched = plan(problem)
         baseline = get_planner(problem.planner, batched=False).plan(problem, rng)
         assert isinstance(get_planner(problem.planner), GreedyPlanner)
         np.testing.assert_array_equal(batched.controls, baseline.controls)
         assert batched.objective == pytest.approx(baseline.objective, rel=1e-12)
+        assert batched.trace_robots == pytest.approx(baseline.trace_robots, rel=1e-12)
+        assert batched.trace_targets == pytest.approx(baseline.trace_targets, rel=1e-12)
 
 
 def greedy_and_exhaustive(n_problems=200):

@@ -53,7 +53,7 @@ class PairSensor(ABC):
     # information(-Delta) == information(Delta): true of every model here (each is a
     # quadratic form in Delta), so a pair's two ordered measurements inform alike.
     even: bool = True
-    # information(Delta) is a multiple of I2 (the planner can then work on N x N blocks).
+    # information(Delta) = weight(|Delta|^2) I2 (the planner can then work on N x N blocks).
     isotropic: bool = False
 
     @abstractmethod
@@ -71,6 +71,11 @@ class PairSensor(ABC):
     @abstractmethod
     def information(self, delta: np.ndarray) -> np.ndarray:
         """H^T R^-1 H (..., 2, 2): the information one measurement gives on p_observed."""
+
+    def weight(self, d2: np.ndarray) -> np.ndarray:
+        """For an isotropic sensor, w (...,) with information = w I2 at squared distance
+        d2 (...,) (elementwise)."""
+        raise NotImplementedError(f"the {self.name} sensor's information is not isotropic")
 
     def residual(self, z: np.ndarray, z_predicted: np.ndarray) -> np.ndarray:
         """z - z_predicted with angular components wrapped to (-pi, pi]."""
@@ -101,16 +106,20 @@ class Relative(PairSensor):
         delta = np.asarray(delta)
         return np.broadcast_to(np.eye(2), delta.shape[:-1] + (2, 2)).copy()
 
-    def _variance(self, delta):
-        return self.std0**2 + self.alpha * (delta[..., 0] ** 2 + delta[..., 1] ** 2)
+    def _variance(self, d2):
+        return self.std0**2 + self.alpha * d2
 
     def noise_variances(self, delta):
-        v = self._variance(np.asarray(delta))
+        delta = np.asarray(delta)
+        v = self._variance(delta[..., 0] ** 2 + delta[..., 1] ** 2)
         return np.stack([v, v], axis=-1)
 
+    def weight(self, d2):
+        return 1.0 / self._variance(d2)
+
     def information(self, delta):
-        c = 1.0 / self._variance(delta)
-        return c[..., None, None] * np.eye(2)
+        w = self.weight(delta[..., 0] ** 2 + delta[..., 1] ** 2)
+        return w[..., None, None] * np.eye(2)
 
     @property
     def position_independent(self) -> bool:

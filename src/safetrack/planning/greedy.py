@@ -13,10 +13,11 @@ class GreedyPlanner(Planner):
     ``xhat + chosen input``, robot i at ``xhat + candidate`` and robots > i at ``xhat``
     (zero input); robot i keeps the first candidate with the strictly smallest f.
 
-    All of robot i's candidates are evaluated in one batched call. What does not move in
-    round i is kept from round to round: the targets' information from the other robots,
-    and the robot block Lambda_R of the current configuration, in which only robot i's
-    pairs change per candidate.
+    All of robot i's candidates are evaluated in one batched call. The targets'
+    information from every candidate position of every robot is computed once per
+    decision; the summed information from the other robots and the robot block Lambda_R of
+    the current configuration are carried from round to round, and in Lambda_R only robot
+    i's pairs change per candidate.
     ``batched=False`` is the paper's way instead: every candidate's f computed one at a
     time by the EKF's Joseph-form covariance update (:mod:`safetrack.planning.reference`);
     the same decisions, kept as the benchmark's baseline.
@@ -32,30 +33,35 @@ class GreedyPlanner(Planner):
         U = problem.candidates  # (C, 2)
         xhat = problem.belief.robot_mean  # (N, 2)
         n, c = xhat.shape[0], U.shape[0]
-        q = xhat.copy()  # the configuration of the current round
         chosen = np.zeros_like(xhat)
         if not self.batched:
             return self._choose_one_at_a_time(problem, U, xhat, chosen)
         objective = problem.objective()
-        contributions = objective.target_pair_information(q)  # (N, M, 2, 2)
-        total = contributions.sum(axis=0)  # (M, 2, 2)
-        W = objective.pair_weights(q[None])[0]  # (N, N, 2, 2) robot pairs at q
-        Lambda = objective.assemble(W[None])[0]  # (2N, 2N) Lambda_R at q
+        # Every position a robot can take this decision: its C candidates, then (index C)
+        # where it stands until its round. The targets' information from each, computed once.
+        positions = np.concatenate([xhat[:, None, :] + U, xhat[:, None, :]], axis=1)
+        information = objective.target_pair_information(positions)  # (N, C+1, M, 2, 2)
+        measured = information[:, c].sum(axis=0)  # (M, 2, 2) from the configuration q
+        q = xhat.copy()  # the configuration of the current round
+        moves_robot_block = objective.fixed_robot_trace is None
+        if moves_robot_block:
+            Lambda = objective.robot_information(q[None])[0]  # (bN, bN) Lambda_R at q
         for i in range(n):
-            others = total - contributions[i]
-            positions = xhat[i] + U  # (C, 2)
-            candidate_info = objective.target_pair_information(positions[:, None, :])[:, 0]
-            trace_targets = objective.target_traces(others + candidate_info)
-            trace_robots, moved, W_i = objective.robot_traces_moving(Lambda, W, q, i, positions)
+            others = measured - information[i, c]
+            trace_targets = objective.target_traces(others + information[i, :c])
+            if moves_robot_block:
+                # Robot i's pair weights with every robot at q, for each of its positions.
+                W_i = objective.weights_between(positions[i][:, None, :], q[None])
+                W_i[:, i] = 0.0
+                trace_robots, moved = objective.robot_traces_moving(Lambda, i, W_i[:c] - W_i[c])
+            else:
+                trace_robots = np.full(c, objective.fixed_robot_trace)
             values = objective.combine(trace_robots, trace_targets)
             best = int(np.argmin(values.total))  # first occurrence = first strict minimum
             chosen[i] = U[best]
-            q[i] = positions[best]
-            contributions[i] = candidate_info[best]
-            total = others + contributions[i]
-            W[i, :] = W_i[best]
-            W[:, i] = W_i[best]
-            if moved is not None:
+            q[i] = positions[i, best]
+            measured = others + information[i, best]
+            if moves_robot_block:
                 Lambda = moved[best]
         return _result(values, best, chosen, n * c)
 

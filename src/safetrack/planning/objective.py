@@ -57,7 +57,7 @@ def trace_inverse_spd(Lambda: np.ndarray) -> np.ndarray:
     triangular inverse, a third of the flops of a general inverse.
     """
     if Lambda.shape[-1] <= _SMALL:
-        return np.trace(np.linalg.inv(Lambda), axis1=-2, axis2=-1)
+        return _trace(np.linalg.inv(Lambda))
     out = np.empty(Lambda.shape[0])
     for k, matrix in enumerate(Lambda):
         L, info = lapack.dpotrf(matrix, lower=1, clean=1)
@@ -75,17 +75,32 @@ def trace_inverse_2x2(Lambda: np.ndarray) -> np.ndarray:
     return (a + c) / (a * c - b * b)
 
 
+def _trace(A: np.ndarray) -> np.ndarray:
+    """Traces (K,) of C-contiguous matrices (K, n, n): the sum of a strided view."""
+    k, n = A.shape[0], A.shape[-1]
+    return A.reshape(k, n * n)[:, :: n + 1].sum(axis=1)
+
+
+def _add_to_diagonal_blocks(matrices: np.ndarray, blocks: np.ndarray) -> None:
+    """matrices (K, bn, bn) += blockdiag(blocks (K, n, b, b)), in place. Entry (a, c) of
+    every diagonal block is one strided slice of the flattened matrices."""
+    k, n, b = blocks.shape[:3]
+    flat = matrices.reshape(k, -1)  # a view of C-contiguous matrices
+    step = b * (b * n + 1)  # from block (p, p) to block (p + 1, p + 1)
+    for a in range(b):
+        for c in range(b):
+            flat[:, a * b * n + c :: step] += blocks[:, :, a, c]
+
+
 def isotropic_blocks(M: np.ndarray, tolerance: float = 1e-13) -> bool:
     """Is the (2N, 2N) matrix M = A (x) I2 (every 2 x 2 block a multiple of I2), to
     ``tolerance`` relative to its largest entry?"""
     n = M.shape[0] // 2
     B = M.reshape(n, 2, n, 2)
-    atol = tolerance * float(np.max(np.abs(M)))
-    return bool(
-        np.all(np.abs(B[:, 0, :, 1]) <= atol)
-        and np.all(np.abs(B[:, 1, :, 0]) <= atol)
-        and np.all(np.abs(B[:, 0, :, 0] - B[:, 1, :, 1]) <= atol)
+    deviation = (
+        np.abs(B[:, 0, :, 1]) + np.abs(B[:, 1, :, 0]) + np.abs(B[:, 0, :, 0] - B[:, 1, :, 1])
     )
+    return bool(deviation.max() <= tolerance * np.abs(M).max())
 
 
 def _value(array: np.ndarray) -> np.ndarray:
@@ -121,22 +136,26 @@ class Objective:
         self.n_robots = belief.n_robots
         self.weight_robots, self.weight_targets = weights
         self.trace_inverse = trace_inverse
-        n2 = 2 * self.n_robots
-        robot_prior = belief.robot_cov + model.robot_process_var * np.eye(n2)
-        gps = np.repeat(model.gps_mask(self.n_robots) / model.gps_var, 2)
-        # Position-independent part of Lambda_R: prior information plus GPS.
-        base = np.linalg.inv(robot_prior) + np.diag(gps)
-        isotropic = reduce_isotropic and model.robot_sensor.isotropic and isotropic_blocks(base)
-        self.block = 1 if isotropic else 2  # the size of a robot's block of Lambda_R
-        self.robot_base_information = base[::2, ::2] if isotropic else base  # (bN, bN)
+        isotropic = (
+            reduce_isotropic
+            and model.robot_sensor.isotropic
+            and isotropic_blocks(belief.robot_cov)  # then so is its inverse
+        )
+        self.block = b = 1 if isotropic else 2  # the size of a robot's block of Lambda_R
+        gps = np.repeat(model.gps_mask(self.n_robots) / model.gps_var, b)
+        robot_prior = belief.robot_cov[::2, ::2] if isotropic else belief.robot_cov
+        robot_prior = robot_prior + model.robot_process_var * np.eye(b * self.n_robots)
+        # Position-independent part of Lambda_R (bN, bN): prior information plus GPS.
+        self.robot_base_information = np.linalg.inv(robot_prior) + np.diag(gps)
         target_mean, target_cov = model.target_motion.predict(belief.target_mean, belief.target_cov)
         self.target_positions = target_mean[:, :2]  # (M, 2) predicted means m_j
         # (M, 2, 2): inverse of the predicted position marginal (the Schur complement).
         self.target_prior_information = np.linalg.inv(target_cov[:, :2, :2])
-        self._fixed_robot_trace: float | None = None
+        # tr(Lambda_R^-1) when it does not depend on the positions (None when it does).
+        self.fixed_robot_trace: float | None = None
         if model.robot_sensor.position_independent and model.sensing_range is None:
             zero = np.zeros((1, self.n_robots, 2))
-            self._fixed_robot_trace = float(self.trace_of(self.robot_information(zero))[0])
+            self.fixed_robot_trace = float(self.trace_of(self.robot_information(zero))[0])
 
     # -- targets ------------------------------------------------------------------------
     def target_pair_information(self, q: np.ndarray) -> np.ndarray:
@@ -168,14 +187,16 @@ class Objective:
         ``block``: for an isotropic block the scalar of info = w I2)."""
         sensor = self.model.robot_sensor
         delta = q - p
-        if sensor.even:
+        if self.block == 1:  # isotropic: information = w I2, w a function of |delta|^2
+            W = 2.0 * sensor.weight(delta[..., 0] ** 2 + delta[..., 1] ** 2)[..., None, None]
+        elif sensor.even:
             W = 2.0 * sensor.information(delta)
         else:
             W = sensor.information(delta) + sensor.information(-delta)
         if self.model.sensing_range is not None:
             in_range = self.model.in_range(_value(delta)).astype(float)
             W = W * in_range[..., None, None]
-        return W[..., : self.block, : self.block]
+        return W
 
     def assemble(self, W: np.ndarray) -> np.ndarray:
         """Lambda_R (K, bN, bN) from pair weights W (K, N, N, b, b): the base information
@@ -198,35 +219,26 @@ class Objective:
 
     def robot_traces(self, q: np.ndarray) -> np.ndarray:
         """tr(Lambda_R^-1), (K,), for configurations q (K, N, 2)."""
-        if self._fixed_robot_trace is not None:
-            return np.full(q.shape[0], self._fixed_robot_trace)
+        if self.fixed_robot_trace is not None:
+            return np.full(q.shape[0], self.fixed_robot_trace)
         return self.trace_of(self.robot_information(q))
 
     def robot_traces_moving(
-        self, Lambda: np.ndarray, W: np.ndarray, q: np.ndarray, i: int, positions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
-        """tr(Lambda_R^-1), (K,), for the configuration q (N, 2) with robot i moved to each
-        of ``positions`` (K, 2), given q's own Lambda_R (bN, bN) and pair weights W
-        (N, N, b, b). Equals ``robot_traces`` of those K configurations; only robot i's
-        pairs are rebuilt (O(K N) entries) before the K inverses. Also returns the K
-        moved Lambda_R (K, bN, bN) and robot i's new pair weights (K, N, b, b), so that a
-        caller can keep Lambda and W current (None for the matrices when the robot block
-        does not depend on positions)."""
-        k, n = positions.shape[0], self.n_robots
-        W_i = self.weights_between(positions[:, None, :], q[None, :, :])  # (K, N, b, b)
-        W_i[:, i] = 0.0  # robot i with every other robot j
-        if self._fixed_robot_trace is not None:
-            return np.full(k, self._fixed_robot_trace), None, W_i
-        dW = W_i - W[i]  # the change of robot i's pairs
+        self, Lambda: np.ndarray, i: int, dW: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """tr(Lambda_R^-1), (K,), of a configuration's Lambda_R (bN, bN) after robot i's
+        pair weights change by dW (K, N, b, b) (dW[:, i] = 0): K moves of robot i. Only
+        robot i's row and column of blocks and the diagonal blocks change (O(K N) entries)
+        before the K inverses. Also returns the K moved matrices (K, bN, bN), so that a
+        caller can keep its Lambda_R current."""
+        k, n, b = dW.shape[0], self.n_robots, self.block
         moved = np.repeat(Lambda[None], k, axis=0)
-        b = self.block
         blocks = moved.reshape(k, n, b, n, b)  # a view: blocks[:, p, :, r, :] is block (p, r)
-        idx = np.arange(n)
-        blocks[:, i, :, i, :] += dW.sum(axis=1)
-        blocks[:, idx, :, idx, :] += np.swapaxes(dW, 0, 1)  # diagonal block of every j
-        blocks[:, i, :, :, :] -= np.swapaxes(dW, 1, 2)
-        blocks[:, :, :, i, :] -= dW
-        return self.trace_of(moved), moved, W_i
+        _add_to_diagonal_blocks(moved, dW)  # the diagonal block of every j ...
+        blocks[:, i, :, i, :] += dW.sum(axis=1)  # ... and of robot i
+        blocks[:, i, :, :, :] -= np.swapaxes(dW, 1, 2)  # off-diagonal blocks (i, j) ...
+        blocks[:, :, :, i, :] -= dW  # ... and (j, i)
+        return self.trace_of(moved), moved
 
     # -- f --------------------------------------------------------------------------------
     def combine(self, trace_robots: np.ndarray, trace_targets: np.ndarray) -> ObjectiveValues:
