@@ -17,6 +17,7 @@ MODEL_VARIANTS = {
     "range_bearing_between_robots": ModelConfig(robot_sensor="range_bearing"),
     "bearing_only_targets": ModelConfig(target_sensor="bearing_only"),
     "sensing_range_and_no_gps": ModelConfig(sensing_range=6.0, gps_denied=[0]),
+    "position_independent_robot_block": ModelConfig(relative={"std0": 0.5, "alpha": 0.0}),
 }
 
 

@@ -10,6 +10,7 @@ from problems import MODEL_VARIANTS, random_problem, random_spd
 from safetrack.config import ModelConfig, load_problem
 from safetrack.estimation.belief import Belief
 from safetrack.models import SystemModel
+from safetrack.planning import kernels
 from safetrack.planning.objective import Objective
 from safetrack.planning.reference import ekf_objective
 
@@ -96,14 +97,54 @@ def test_isotropic_robot_block_is_reduced_with_the_same_values():
     np.testing.assert_allclose(reduced.evaluate(q).total, full.evaluate(q).total, rtol=1e-12)
     ekf = ekf_objective(belief, problem.model, q[0])
     assert reduced.evaluate(q[:1]).trace_robots[0] == pytest.approx(ekf.trace_robots[0], rel=1e-9)
-    W = reduced.pair_weights(q[0][None])[0]
-    Lambda = reduced.assemble(W[None])[0]
-    W_2 = reduced.weights_between(q[1:, 2][:, None, :], q[0][None])  # robot 2 moved, (19, N)
-    W_2[:, 2] = 0.0
-    traces, _ = reduced.robot_traces_moving(Lambda, 2, W_2 - W[2])
-    robot_2_moved = np.repeat(q[:1], 19, axis=0)
-    robot_2_moved[:, 2] = q[1:, 2]
-    np.testing.assert_allclose(traces, full.robot_traces(robot_2_moved), rtol=1e-12)
+
+
+@pytest.mark.parametrize("isotropic", [False, True])
+@pytest.mark.parametrize("name", list(MODEL_VARIANTS))
+def test_greedy_round_equals_evaluating_the_moved_configurations(name, isotropic):
+    """One compiled greedy round (only robot i's pairs rebuilt per candidate) against f
+    evaluated from scratch for each move, for the 2N x 2N and the N x N robot block: the
+    same winner and traces, and the round leaves the winner's information behind."""
+    rng = np.random.default_rng(12)
+    for trial in range(4):
+        problem = random_problem(rng, 5, 3, model=MODEL_VARIANTS[name], isotropic=isotropic)
+        objective = problem.objective()
+        assert objective.block == (1 if isotropic and problem.model.robot_sensor.isotropic else 2)
+        q = problem.belief.robot_mean + rng.uniform(-2, 2, (5, 2))
+        i = trial
+        positions = np.concatenate([q[i] + rng.uniform(-3, 3, (7, 2)), q[i][None]])  # 7 + now
+        moved_q = np.repeat(q[None], 7, axis=0)
+        moved_q[:, i] = positions[:7]
+        information = objective.target_pair_information(q)  # (N, M, 2, 2)
+        posterior = objective.target_prior_information + information.sum(axis=0)
+        moving = objective.fixed_robot_trace is None
+        Lambda = objective.robot_information(q[None])[0]
+        best, trace_robots, trace_targets = kernels.greedy_round(
+            Lambda,
+            posterior,
+            i,
+            objective.weights_between(positions[:, None, :], q[None]),
+            objective.target_pair_information(positions[:, None, :])[:, 0],
+            moving,
+            objective.robot_trace_scale if moving else objective.fixed_robot_trace,
+            objective.weight_robots,
+            objective.weight_targets,
+        )
+        expected = objective.evaluate(moved_q)
+        assert best == int(np.argmin(expected.total))
+        assert trace_robots == pytest.approx(expected.trace_robots[best], rel=1e-12)
+        assert trace_targets == pytest.approx(expected.trace_targets[best], rel=1e-12)
+        won = moved_q[best]
+        target_information = objective.target_pair_information(won).sum(axis=0)
+        np.testing.assert_allclose(
+            posterior - objective.target_prior_information,
+            target_information,
+            rtol=1e-12,
+            atol=1e-12,
+        )
+        if moving:
+            winner = objective.robot_information(won[None])[0]
+            np.testing.assert_allclose(Lambda, winner, rtol=0, atol=1e-12 * np.abs(winner).max())
 
 
 def test_closed_loop_keeps_the_robot_block_isotropic():

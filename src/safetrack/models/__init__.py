@@ -45,7 +45,10 @@ class SystemModel:
 
     def gps_mask(self, n_robots: int) -> np.ndarray:
         """(N,) bool: which robots have a GPS fix."""
-        return np.array([i not in self.gps_denied for i in range(n_robots)])
+        mask = np.ones(n_robots, dtype=bool)
+        if self.gps_denied:
+            mask[[i for i in self.gps_denied if i < n_robots]] = False
+        return mask
 
     def in_range(self, delta: np.ndarray) -> np.ndarray:
         """(...,) bool: which pairs with offsets ``delta`` (..., 2) can measure each other."""

@@ -32,14 +32,8 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
 
 
 def _sym2(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
-    """The symmetric (..., 2, 2) matrix [[xx, xy], [xy, yy]]."""
-    xx, xy, yy = np.broadcast_arrays(xx, xy, yy)
-    out = np.empty(xx.shape + (2, 2), dtype=np.result_type(xx, xy, yy))
-    out[..., 0, 0] = xx
-    out[..., 0, 1] = xy
-    out[..., 1, 0] = xy
-    out[..., 1, 1] = yy
-    return out
+    """The symmetric (..., 2, 2) matrix [[xx, xy], [xy, yy]] of three same-shape arrays."""
+    return np.stack([xx, xy, xy, yy], axis=-1).reshape(xx.shape + (2, 2))
 
 
 class PairSensor(ABC):
@@ -200,15 +194,21 @@ class RangeBearing(PairSensor):
         # H^T R^-1 H = Delta Delta^T / (d_s^2 var_r) + Delta_perp Delta_perp^T / (d_s^4 var_b):
         # the two rows of H are orthogonal, so no square root is needed.
         dx, dy = delta[..., 0], delta[..., 1]
-        d2 = dx * dx + dy * dy
+        xx, yy = dx * dx, dy * dy
+        d2 = xx + yy
         ds2 = d2 + self.softening**2
         var_range, var_bearing = self._variances(d2)
-        c_range = 1.0 / (ds2 * var_range) if self.use_range else 0.0 * d2
-        c_bearing = 1.0 / (ds2 * ds2 * var_bearing) if self.use_bearing else 0.0 * d2
+        if not self.use_bearing:  # range only: Delta Delta^T / (d_s^2 var_r)
+            c = 1.0 / (ds2 * var_range)
+            return _sym2(xx * c, dx * dy * c, yy * c)
+        c_bearing = 1.0 / (ds2 * ds2 * var_bearing)
+        if not self.use_range:  # bearing only: Delta_perp Delta_perp^T / (d_s^4 var_b)
+            return _sym2(yy * c_bearing, -(dx * dy * c_bearing), xx * c_bearing)
+        c_range = 1.0 / (ds2 * var_range)
         return _sym2(
-            dx * dx * c_range + dy * dy * c_bearing,
+            xx * c_range + yy * c_bearing,
             dx * dy * (c_range - c_bearing),
-            dy * dy * c_range + dx * dx * c_bearing,
+            yy * c_range + xx * c_bearing,
         )
 
 

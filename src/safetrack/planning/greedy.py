@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from safetrack.planning import kernels
 from safetrack.planning.base import Planner, PlanningProblem, PlanResult
 from safetrack.planning.reference import ekf_objective
 
@@ -41,29 +42,35 @@ class GreedyPlanner(Planner):
         # where it stands until its round. The targets' information from each, computed once.
         positions = np.concatenate([xhat[:, None, :] + U, xhat[:, None, :]], axis=1)
         information = objective.target_pair_information(positions)  # (N, C+1, M, 2, 2)
-        measured = information[:, c].sum(axis=0)  # (M, 2, 2) from the configuration q
+        # The targets' information matrices at the current configuration q (M, 2, 2).
+        posterior = objective.target_prior_information + information[:, c].sum(axis=0)
         q = xhat.copy()  # the configuration of the current round
-        moves_robot_block = objective.fixed_robot_trace is None
-        if moves_robot_block:
-            Lambda = objective.robot_information(q[None])[0]  # (bN, bN) Lambda_R at q
+        moving = objective.fixed_robot_trace is None  # does the robot block depend on q?
+        if moving:
+            Lambda = objective.robot_information(q[None])[0]  # (bN, bN) at q
+            robot_scale = objective.robot_trace_scale
+        else:  # placeholders the round does not read
+            Lambda, W_i = np.zeros((0, 0)), np.zeros((c + 1, 0, 0, 0))
+            robot_scale = objective.fixed_robot_trace
         for i in range(n):
-            others = measured - information[i, c]
-            trace_targets = objective.target_traces(others + information[i, :c])
-            if moves_robot_block:
-                # Robot i's pair weights with every robot at q, for each of its positions.
+            if moving:  # robot i's pair weights with every robot at q, at each position
                 W_i = objective.weights_between(positions[i][:, None, :], q[None])
-                W_i[:, i] = 0.0
-                trace_robots, moved = objective.robot_traces_moving(Lambda, i, W_i[:c] - W_i[c])
-            else:
-                trace_robots = np.full(c, objective.fixed_robot_trace)
-            values = objective.combine(trace_robots, trace_targets)
-            best = int(np.argmin(values.total))  # first occurrence = first strict minimum
+            best, trace_robots, trace_targets = kernels.greedy_round(
+                Lambda,
+                posterior,
+                i,
+                W_i,
+                information[i],
+                moving,
+                robot_scale,
+                objective.weight_robots,
+                objective.weight_targets,
+            )
             chosen[i] = U[best]
             q[i] = positions[i, best]
-            measured = others + information[i, best]
-            if moves_robot_block:
-                Lambda = moved[best]
-        return _result(values, best, chosen, n * c)
+        # The last round's winner is evaluated at the final configuration: its f is the answer.
+        values = objective.combine(np.array([trace_robots]), np.array([trace_targets]))
+        return _result(values, 0, chosen, n * c)
 
     @staticmethod
     def _choose_one_at_a_time(problem, U, xhat, chosen) -> PlanResult:
@@ -81,7 +88,6 @@ class GreedyPlanner(Planner):
 
 
 def _result(values, index: int, chosen: np.ndarray, evaluations: int) -> PlanResult:
-    # The last round's winner is evaluated at the final configuration: its f is the answer.
     return PlanResult(
         planner="greedy",
         controls=chosen,

@@ -30,14 +30,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack
 
 from safetrack.estimation.belief import Belief
 from safetrack.models import SystemModel
-
-# Matrix size up to which trace_inverse_spd uses one batched numpy inverse (measured
-# crossover with the per-matrix Cholesky path on this project's 2-core machines: ~25).
-_SMALL = 24
+from safetrack.planning import kernels
 
 
 @dataclass(frozen=True)
@@ -50,57 +46,16 @@ class ObjectiveValues:
 
 
 def trace_inverse_spd(Lambda: np.ndarray) -> np.ndarray:
-    """tr(Lambda^-1) of symmetric positive definite matrices (K, n, n) -> (K,).
-
-    Small matrices: one batched inverse (numpy's per-call overhead dominates there).
-    Large ones: per matrix, Cholesky Lambda = L L^T and tr(Lambda^-1) = |L^-1|_F^2 with a
-    triangular inverse, a third of the flops of a general inverse.
-    """
-    if Lambda.shape[-1] <= _SMALL:
-        return _trace(np.linalg.inv(Lambda))
-    out = np.empty(Lambda.shape[0])
-    for k, matrix in enumerate(Lambda):
-        L, info = lapack.dpotrf(matrix, lower=1, clean=1)
-        if info == 0:
-            L_inv, info = lapack.dtrtri(L, lower=1)
-        if info != 0:
-            raise np.linalg.LinAlgError("information matrix is not positive definite")
-        out[k] = np.einsum("ij,ij->", L_inv, L_inv)
-    return out
+    """tr(Lambda^-1) of symmetric positive definite matrices (K, n, n) -> (K,): Cholesky
+    Lambda = L L^T and tr(Lambda^-1) = |L^-1|_F^2, compiled
+    (:func:`safetrack.planning.kernels.trace_inverse_batch`)."""
+    return kernels.trace_inverse_batch(np.ascontiguousarray(Lambda))
 
 
 def trace_inverse_2x2(Lambda: np.ndarray) -> np.ndarray:
     """tr(Lambda^-1) = tr(Lambda) / det(Lambda) for (..., 2, 2) matrices (elementwise)."""
     a, b, c = Lambda[..., 0, 0], Lambda[..., 0, 1], Lambda[..., 1, 1]
     return (a + c) / (a * c - b * b)
-
-
-def _trace(A: np.ndarray) -> np.ndarray:
-    """Traces (K,) of C-contiguous matrices (K, n, n): the sum of a strided view."""
-    k, n = A.shape[0], A.shape[-1]
-    return A.reshape(k, n * n)[:, :: n + 1].sum(axis=1)
-
-
-def _add_to_diagonal_blocks(matrices: np.ndarray, blocks: np.ndarray) -> None:
-    """matrices (K, bn, bn) += blockdiag(blocks (K, n, b, b)), in place. Entry (a, c) of
-    every diagonal block is one strided slice of the flattened matrices."""
-    k, n, b = blocks.shape[:3]
-    flat = matrices.reshape(k, -1)  # a view of C-contiguous matrices
-    step = b * (b * n + 1)  # from block (p, p) to block (p + 1, p + 1)
-    for a in range(b):
-        for c in range(b):
-            flat[:, a * b * n + c :: step] += blocks[:, :, a, c]
-
-
-def isotropic_blocks(M: np.ndarray, tolerance: float = 1e-13) -> bool:
-    """Is the (2N, 2N) matrix M = A (x) I2 (every 2 x 2 block a multiple of I2), to
-    ``tolerance`` relative to its largest entry?"""
-    n = M.shape[0] // 2
-    B = M.reshape(n, 2, n, 2)
-    deviation = (
-        np.abs(B[:, 0, :, 1]) + np.abs(B[:, 1, :, 0]) + np.abs(B[:, 0, :, 0] - B[:, 1, :, 1])
-    )
-    return bool(deviation.max() <= tolerance * np.abs(M).max())
 
 
 def _value(array: np.ndarray) -> np.ndarray:
@@ -139,14 +94,18 @@ class Objective:
         isotropic = (
             reduce_isotropic
             and model.robot_sensor.isotropic
-            and isotropic_blocks(belief.robot_cov)  # then so is its inverse
+            # P_R = A (x) I2 to 1e-13 of its largest entry (then so is its inverse)
+            and kernels.is_kron_identity(belief.robot_cov, 1e-13)
         )
         self.block = b = 1 if isotropic else 2  # the size of a robot's block of Lambda_R
-        gps = np.repeat(model.gps_mask(self.n_robots) / model.gps_var, b)
-        robot_prior = belief.robot_cov[::2, ::2] if isotropic else belief.robot_cov
-        robot_prior = robot_prior + model.robot_process_var * np.eye(b * self.n_robots)
+        robot_prior = (belief.robot_cov[::2, ::2] if isotropic else belief.robot_cov).copy()
+        robot_prior.flat[:: b * self.n_robots + 1] += model.robot_process_var
         # Position-independent part of Lambda_R (bN, bN): prior information plus GPS.
-        self.robot_base_information = np.linalg.inv(robot_prior) + np.diag(gps)
+        base = np.linalg.inv(robot_prior)
+        base.flat[:: b * self.n_robots + 1] += (
+            np.repeat(model.gps_mask(self.n_robots), b) / model.gps_var
+        )
+        self.robot_base_information = base
         target_mean, target_cov = model.target_motion.predict(belief.target_mean, belief.target_cov)
         self.target_positions = target_mean[:, :2]  # (M, 2) predicted means m_j
         # (M, 2, 2): inverse of the predicted position marginal (the Schur complement).
@@ -168,9 +127,12 @@ class Objective:
         return information
 
     def target_traces(self, measured_information: np.ndarray) -> np.ndarray:
-        """sum_j tr(position block of Lambda_j^-1), (...,), from the summed measurement
-        information (..., M, 2, 2) of all robots."""
-        return trace_inverse_2x2(self.target_prior_information + measured_information).sum(-1)
+        """sum_j tr(position block of Lambda_j^-1), (K,), from the summed measurement
+        information (K, M, 2, 2) of all robots."""
+        prior = self.target_prior_information
+        if measured_information.dtype == object:  # automatic differentiation: elementwise
+            return trace_inverse_2x2(prior + measured_information).sum(-1)
+        return kernels.target_traces(prior, np.ascontiguousarray(measured_information))
 
     # -- robots -------------------------------------------------------------------------
     def pair_weights(self, q: np.ndarray) -> np.ndarray:
@@ -213,32 +175,20 @@ class Objective:
         (b = 1) the N x N matrix A + L_w of Lambda_R = (A + L_w) (x) I2."""
         return self.assemble(self.pair_weights(q))
 
+    @property
+    def robot_trace_scale(self) -> int:
+        """tr(Lambda_R^-1) / tr(robot_information^-1): 2 for the N x N reduction."""
+        return 2 // self.block
+
     def trace_of(self, Lambda: np.ndarray) -> np.ndarray:
         """tr(Lambda_R^-1) from robot_information's matrices (K, bN, bN)."""
-        return (2 // self.block) * self.trace_inverse(Lambda)
+        return self.robot_trace_scale * self.trace_inverse(Lambda)
 
     def robot_traces(self, q: np.ndarray) -> np.ndarray:
         """tr(Lambda_R^-1), (K,), for configurations q (K, N, 2)."""
         if self.fixed_robot_trace is not None:
             return np.full(q.shape[0], self.fixed_robot_trace)
         return self.trace_of(self.robot_information(q))
-
-    def robot_traces_moving(
-        self, Lambda: np.ndarray, i: int, dW: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """tr(Lambda_R^-1), (K,), of a configuration's Lambda_R (bN, bN) after robot i's
-        pair weights change by dW (K, N, b, b) (dW[:, i] = 0): K moves of robot i. Only
-        robot i's row and column of blocks and the diagonal blocks change (O(K N) entries)
-        before the K inverses. Also returns the K moved matrices (K, bN, bN), so that a
-        caller can keep its Lambda_R current."""
-        k, n, b = dW.shape[0], self.n_robots, self.block
-        moved = np.repeat(Lambda[None], k, axis=0)
-        blocks = moved.reshape(k, n, b, n, b)  # a view: blocks[:, p, :, r, :] is block (p, r)
-        _add_to_diagonal_blocks(moved, dW)  # the diagonal block of every j ...
-        blocks[:, i, :, i, :] += dW.sum(axis=1)  # ... and of robot i
-        blocks[:, i, :, :, :] -= np.swapaxes(dW, 1, 2)  # off-diagonal blocks (i, j) ...
-        blocks[:, :, :, i, :] -= dW  # ... and (j, i)
-        return self.trace_of(moved), moved
 
     # -- f --------------------------------------------------------------------------------
     def combine(self, trace_robots: np.ndarray, trace_targets: np.ndarray) -> ObjectiveValues:
