@@ -74,9 +74,9 @@ def is_kron_identity(M: np.ndarray, tolerance: float) -> bool:
 @njit(cache=True)
 def star_update(M: np.ndarray, i: int, W_new: np.ndarray, W_old: np.ndarray) -> None:
     """M (bn, bn) += the block Laplacian of robot i's pair weights changing from W_old to
-    W_new (each (n, b, b); entry i ignored), in place: for every other robot j, with
-    d = W_new[j] - W_old[j], +d on the diagonal blocks (i, i) and (j, j) and -d on the
-    blocks (i, j) and (j, i)."""
+    W_new (each (n, b, b) of symmetric blocks, as information matrices are; entry i
+    ignored), in place: for every other robot j, with d = W_new[j] - W_old[j], +d on the
+    diagonal blocks (i, i) and (j, j) and -d on the blocks (i, j) and (j, i)."""
     n, b = W_new.shape[0], W_new.shape[1]
     for j in range(n):
         if j == i:
