@@ -162,6 +162,32 @@ def test_iterated_update_converges_from_a_very_poor_prior():
     assert np.max(errors[20]) < 1.0
 
 
+def test_each_target_updates_alone():
+    """The iterated update runs the targets as a batch and drops each one once it has
+    converged; every target's posterior is the one it gets updated on its own."""
+    model = SystemModel.from_config(ModelConfig())
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        robots = rng.uniform(-2, 2, (4, 2))
+        truth = rng.uniform(-4, 4, (6, 2))
+        cov = np.tile(30 * np.eye(2), (6, 1, 1))
+        prior = truth + math.sqrt(30) * rng.standard_normal(truth.shape)
+        z = draw_measurements(model, robots, truth, rng)
+        x, P = update_targets(prior, cov, robots, z, model)
+        for j in range(6):
+            z_j = Measurements(
+                z.gps,
+                z.gps_valid,
+                z.robots,
+                z.robots_valid,
+                z.targets[:, [j]],
+                z.targets_valid[:, [j]],
+            )
+            x_j, P_j = update_targets(prior[[j]], cov[[j]], robots, z_j, model)
+            np.testing.assert_allclose(x_j[0], x[j], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(P_j[0], P[j], rtol=1e-12, atol=1e-15)
+
+
 def test_absent_measurements_change_nothing():
     model = SystemModel.from_config(ModelConfig())
     z = measurements(2, 1)

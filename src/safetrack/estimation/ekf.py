@@ -87,51 +87,57 @@ def predict(belief: Belief, u: np.ndarray, model: SystemModel) -> Belief:
 def iterated_update(
     prior_x: np.ndarray,
     prior_P: np.ndarray,
-    measure: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
-    residual: Callable[[np.ndarray], np.ndarray],
+    measure: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
+    residual: Callable[[np.ndarray, np.ndarray], np.ndarray],
     iterations: int,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Iterated, damped Kalman update, batched over a leading dimension B.
 
-    prior_x: (B, n), prior_P: (B, n, n). ``measure(x)`` returns the information of the
-    measurements linearised at x, Lambda = H^T R^-1 H (B, n, n) and eta = H^T R^-1 r
-    (B, n) with r = z - h(x) (angles wrapped), and the whitened residuals r / sigma
-    (B, m); ``residual(x)`` returns only the last, for the MAP cost. Each update is one
-    Joseph-form update with the compressed pseudo-measurement of :func:`compressed`.
+    prior_x: (B, n), prior_P: (B, n, n). ``measure(x, rows)`` returns, for the batch rows
+    ``rows`` (indices into B) at states x (len(rows), n), the information of their
+    measurements linearised at x, Lambda = H^T R^-1 H (., n, n) and eta = H^T R^-1 r
+    (., n) with r = z - h(x) (angles wrapped), and the whitened residuals r / sigma
+    (., m); ``residual(x, rows)`` returns only the last, for the MAP cost. Each update is
+    one Joseph-form update with the compressed pseudo-measurement of :func:`compressed`.
     With ``iterations`` = 1 this is the EKF. With more, each Gauss-Newton step is damped
     (see :func:`_damped`), which keeps a first update from a very poor prior from
-    overshooting; the iteration stops early once converged.
+    overshooting; each row stops once it has converged, and later iterations compute
+    only the rows still going.
     """
+    rows = np.arange(prior_x.shape[0])
     x_lin = prior_x
     prior_information = np.linalg.inv(prior_P) if iterations > 1 else None
-    done = np.zeros(prior_x.shape[0], dtype=bool)
-    previous = np.full(prior_x.shape[0], np.inf)
-    x_out, P_out = prior_x, prior_P
+    previous = np.full(rows.size, np.inf)
+    x_out, P_out = prior_x.copy(), prior_P.copy()
     for _ in range(iterations):
-        Lambda, eta, whitened = measure(x_lin)
-        # Linearised at x_lin, the innovation at the prior is r - H (prior_x - x_lin).
-        y, H = compressed(Lambda, eta - np.einsum("bmn,bn->bm", Lambda, prior_x - x_lin))
-        x, P = joseph_update(prior_x, prior_P, y, H, np.ones_like(y))
+        x0, P0 = prior_x[rows], prior_P[rows]
+        Lambda, eta, whitened = measure(x_lin, rows)
+        # Linearised at x_lin, the innovation at the prior is r - H (x0 - x_lin).
+        y, H = compressed(Lambda, eta - np.einsum("bmn,bn->bm", Lambda, x0 - x_lin))
+        x, P = joseph_update(x0, P0, y, H, np.ones_like(y))
         if prior_information is None:
             return x, P
         step = x - x_lin
         mahalanobis2 = np.einsum("bi,bi->b", step, np.linalg.solve(P, step[..., None])[..., 0])
-        x = _damped(x_lin, step, mahalanobis2, prior_x, prior_information, residual, whitened)
+        x = _damped(
+            x_lin,
+            step,
+            mahalanobis2,
+            x0,
+            prior_information[rows],
+            lambda x, rows=rows: residual(x, rows),
+            whitened,
+        )
+        x_out[rows], P_out[rows] = x, P
         # A row stops when its step is negligible, or when, already inside the trusted
         # region, its steps no longer halve: with a robot almost on a target the softened
         # Jacobian's Gauss-Newton map contracts slowly or cycles there, and the update it
         # stops with is still better linearised than the one-pass EKF's.
         stalled = (mahalanobis2 <= _TRUSTED_STEP**2) & (mahalanobis2 >= 0.25 * previous)
-        finished = ~done & ((mahalanobis2 < _ITERATION_TOLERANCE**2) | stalled)
-        if done.any():  # rows that stopped earlier keep the update they stopped with
-            x = np.where(done[:, None], x_out, x)
-            P = np.where(done[:, None, None], P_out, P)
-        x_out, P_out = x, P
-        done |= finished
-        previous = mahalanobis2
-        if done.all():
+        going = ~((mahalanobis2 < _ITERATION_TOLERANCE**2) | stalled)
+        if not going.any():
             break
-        x_lin = np.where(done[:, None], x_lin, x)
+        rows, x_lin, previous = rows[going], x[going], mahalanobis2[going]
     return x_out, P_out
 
 
@@ -196,7 +202,7 @@ def robot_terms(
     var = np.where(valid, sensor.noise_variances(delta), 1.0)  # (N, N, m)
     r = np.where(valid, sensor.residual(z.robots, sensor.h(delta)), 0.0)
     J = sensor.jacobian(delta) * valid[..., None]  # (N, N, m, 2) d h_ij / d p_j
-    info = np.einsum("ijma,ijm,ijmb->ijab", J, 1.0 / var, J)  # (N, N, 2, 2)
+    info = np.swapaxes(J / var[..., None], -1, -2) @ J  # (N, N, 2, 2): J^T R^-1 J
     grad = np.einsum("ijma,ijm->ija", J, r / var)  # (N, N, 2)
     W = info + np.swapaxes(info, 0, 1)  # pairs (i, j) and (j, i) together
     idx = np.arange(n)
@@ -211,22 +217,49 @@ def robot_terms(
     return Lambda, eta.reshape(-1), whitened
 
 
+def _target_residuals(target_positions, robot_positions, z, model, targets):
+    """Per robot-target pair: the validity mask (M, N, 1), the offsets (M, N, 2), the
+    noise variances and the residuals (M, N, m) (see :func:`target_terms`)."""
+    sensor = model.target_sensor
+    valid, measured = z.targets_valid, z.targets  # (N, M_all), (N, M_all, m)
+    if targets is not None:
+        valid, measured = valid[:, targets], measured[:, targets]
+    valid = valid.T[..., None]  # (M, N, 1)
+    delta = target_positions[:, None, :] - robot_positions[None, :, :]  # (M, N, 2)
+    var = np.where(valid, sensor.noise_variances(delta), 1.0)
+    r = np.where(valid, sensor.residual(np.swapaxes(measured, 0, 1), sensor.h(delta)), 0.0)
+    return valid, delta, var, r
+
+
 def target_terms(
-    target_positions: np.ndarray, robot_positions: np.ndarray, z: Measurements, model: SystemModel
+    target_positions: np.ndarray,
+    robot_positions: np.ndarray,
+    z: Measurements,
+    model: SystemModel,
+    targets: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every robot's measurement of every target, linearised at target positions (M, 2)
     and robot positions (N, 2): per pair the information J^T R^-1 J (M, N, 2, 2) and
     J^T R^-1 r (M, N, 2) on the target's position (on the robot's they are the same and
-    the negative), and the whitened residuals (M, N m)."""
-    sensor = model.target_sensor
-    valid = z.targets_valid.T[..., None]  # (M, N, 1)
-    delta = target_positions[:, None, :] - robot_positions[None, :, :]  # (M, N, 2)
-    var = np.where(valid, sensor.noise_variances(delta), 1.0)
-    r = np.where(valid, sensor.residual(np.swapaxes(z.targets, 0, 1), sensor.h(delta)), 0.0)
-    J = sensor.jacobian(delta) * valid[..., None]  # (M, N, m, 2)
-    info = np.einsum("bkmi,bkm,bkmj->bkij", J, 1.0 / var, J)
+    the negative), and the whitened residuals (M, N m). ``targets`` (M,) picks which of
+    z's targets the M positions are (default: all, in order)."""
+    valid, delta, var, r = _target_residuals(target_positions, robot_positions, z, model, targets)
+    J = model.target_sensor.jacobian(delta) * valid[..., None]  # (M, N, m, 2)
+    info = np.swapaxes(J / var[..., None], -1, -2) @ J  # J^T R^-1 J
     grad = np.einsum("bkmi,bkm->bki", J, r / var)
     return info, grad, (r / np.sqrt(var)).reshape(target_positions.shape[0], -1)
+
+
+def target_whitened_residuals(
+    target_positions: np.ndarray,
+    robot_positions: np.ndarray,
+    z: Measurements,
+    model: SystemModel,
+    targets: np.ndarray | None = None,
+) -> np.ndarray:
+    """The whitened residuals (M, N m) of :func:`target_terms` alone (for MAP costs)."""
+    _, _, var, r = _target_residuals(target_positions, robot_positions, z, model, targets)
+    return (r / np.sqrt(var)).reshape(target_positions.shape[0], -1)
 
 
 def update_robots(
@@ -239,11 +272,11 @@ def update_robots(
     """
     n = mean.shape[0]
 
-    def measure(x):
+    def measure(x, rows):
         Lambda, eta, whitened = robot_terms(x[0].reshape(n, 2), z, model)
         return Lambda[None], eta[None], whitened[None]
 
-    def residual(x):
+    def residual(x, rows):
         return robot_terms(x[0].reshape(n, 2), z, model)[2][None]
 
     iterations = 1 if model.robot_sensor.linear else model.ekf_iterations
@@ -262,19 +295,19 @@ def update_targets(
 
     mean: (M, d), cov: (M, d, d) prior; robot_positions: (N, 2), taken as known.
     """
-    n_targets, d = mean.shape
+    d = mean.shape[1]
 
-    def measure(x):
-        info, grad, whitened = target_terms(x[:, :2], robot_positions, z, model)
+    def measure(x, rows):
+        info, grad, whitened = target_terms(x[:, :2], robot_positions, z, model, rows)
         # The measurements inform positions only: the information sits in the p block.
-        Lambda = np.zeros((n_targets, d, d))
+        Lambda = np.zeros((rows.size, d, d))
         Lambda[:, :2, :2] = info.sum(axis=1)
-        eta = np.zeros((n_targets, d))
+        eta = np.zeros((rows.size, d))
         eta[:, :2] = grad.sum(axis=1)
         return Lambda, eta, whitened
 
-    def residual(x):
-        return target_terms(x[:, :2], robot_positions, z, model)[2]
+    def residual(x, rows):
+        return target_whitened_residuals(x[:, :2], robot_positions, z, model, rows)
 
     iterations = 1 if model.target_sensor.linear else model.ekf_iterations
     return iterated_update(mean, cov, measure, residual, iterations)

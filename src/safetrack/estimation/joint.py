@@ -63,7 +63,7 @@ class JointEKF:
         size = 2 * n + m * d
         rows_t = 2 * n + d * np.arange(m)  # first index of each target's position
 
-        def measure(x):
+        def measure(x, rows):  # one batch row: the joint state
             robots, targets = x[0, : 2 * n].reshape(n, 2), x[0, 2 * n :].reshape(m, d)
             Lambda = np.zeros((size, size))
             eta = np.zeros(size)
@@ -82,8 +82,8 @@ class JointEKF:
             eta[: 2 * n] -= grad.sum(axis=0).ravel()
             return Lambda[None], eta[None], np.concatenate([w_r, w_t.ravel()])[None]
 
-        def residual(x):
-            return measure(x)[2]
+        def residual(x, rows):
+            return measure(x, rows)[2]
 
         x0 = np.concatenate([belief.robot_mean.ravel(), belief.target_mean.ravel()])[None]
         nonlinear = not (model.robot_sensor.linear and model.target_sensor.linear)
