@@ -125,7 +125,7 @@ def iterated_update(
             mahalanobis2,
             x0,
             prior_information[rows],
-            lambda x, rows=rows: residual(x, rows),
+            lambda x, idx, rows=rows: residual(x, rows[idx]),
             whitened,
         )
         x_out[rows], P_out[rows] = x, P
@@ -147,28 +147,29 @@ def _damped(x0, step, mahalanobis2, prior_x, prior_information, residual, whiten
     |x - prior_x|^2_{P^-1} + |whitened residual|^2, else the first of alpha = 1/2, 1/4, ...
     that lowers it. Where none does, the step is not a descent direction of the exact
     cost (the softened Jacobian's Gauss-Newton fixed point differs from the exact MAP
-    point by O(s^2 / d^2)) and the full step is kept."""
+    point by O(s^2 / d^2)) and the full step is kept. ``residual(x, idx)`` gives the
+    whitened residuals of the batch rows idx at x; only rows still searching are
+    evaluated."""
 
-    def cost(x, w=None):
-        e = x - prior_x
-        w = residual(x) if w is None else w
-        return np.einsum("bi,bij,bj->b", e, prior_information, e) + np.sum(w * w, -1)
+    def cost(idx, x, w=None):
+        e = x - prior_x[idx]
+        w = residual(x, idx) if w is None else w
+        return np.einsum("bi,bij,bj->b", e, prior_information[idx], e) + np.sum(w * w, -1)
 
-    alpha = np.ones(x0.shape[0])
-    if np.all(mahalanobis2 <= _TRUSTED_STEP**2):
+    untrusted = np.flatnonzero(mahalanobis2 > _TRUSTED_STEP**2)
+    if untrusted.size == 0:
         return x0 + step
-    c0 = cost(x0, whitened0)
-    worse = (cost(x0 + step) > c0) & (mahalanobis2 > _TRUSTED_STEP**2)
-    if worse.any():
-        trial = np.where(worse, 0.5, 1.0)
-        found = ~worse
-        for _ in range(_HALVINGS):
-            better = ~found & (cost(x0 + trial[:, None] * step) <= c0)
-            alpha = np.where(better, trial, alpha)
-            found |= better
-            if found.all():
-                break
-            trial = np.where(found, trial, 0.5 * trial)
+    all_rows = np.arange(x0.shape[0])
+    c0 = cost(all_rows, x0, whitened0)
+    alpha = np.ones(x0.shape[0])
+    search = untrusted[cost(untrusted, x0[untrusted] + step[untrusted]) > c0[untrusted]]
+    trial = 0.5
+    for _ in range(_HALVINGS):
+        if search.size == 0:
+            break
+        better = cost(search, x0[search] + trial * step[search]) <= c0[search]
+        alpha[search[better]] = trial
+        search, trial = search[~better], 0.5 * trial
     return x0 + alpha[:, None] * step
 
 
