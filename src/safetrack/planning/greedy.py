@@ -14,11 +14,12 @@ class GreedyPlanner(Planner):
     ``xhat + chosen input``, robot i at ``xhat + candidate`` and robots > i at ``xhat``
     (zero input); robot i keeps the first candidate with the strictly smallest f.
 
-    All of robot i's candidates are evaluated in one batched call. The targets'
-    information from every candidate position of every robot is computed once per
-    decision; the summed information from the other robots and the robot block Lambda_R of
-    the current configuration are carried from round to round, and in Lambda_R only robot
-    i's pairs change per candidate.
+    The sensor models run batched in numpy: the targets' information from every candidate
+    position of every robot once per decision, robot i's pair weights with the current
+    configuration once per round. The targets' information matrices and the robot block
+    Lambda_R of the current configuration are carried from round to round, and a round
+    (robot i's candidates: Lambda_R with only robot i's pairs changed, the traces, the
+    first strict minimum) is one compiled call, :func:`kernels.greedy_round`.
     ``batched=False`` is the paper's way instead: every candidate's f computed one at a
     time by the EKF's Joseph-form covariance update (:mod:`safetrack.planning.reference`);
     the same decisions, kept as the benchmark's baseline.

@@ -4,8 +4,9 @@ The greedy planner evaluates one robot's few candidates at a time on small matri
 (N x N or 2N x 2N for the robot block, 2 x 2 per target), where numpy's per-call cost, not
 arithmetic, would set the time. These kernels hold no model: the sensors' information,
 the priors and the weights come from the numpy code of
-:mod:`safetrack.planning.objective`; only the assembly of changed information matrices
-and the traces of their inverses are compiled here. ``cache=True`` keeps the compiled
+:mod:`safetrack.planning.objective`; only the assembly of changed information matrices,
+the traces of their inverses and the greedy round's choice are compiled here (tests pin
+them to numpy's linear algebra and to f evaluated from scratch). ``cache=True`` keeps the compiled
 code beside the module, so only the first use on a machine pays for compilation.
 
 ``fastmath`` is limited to reassociation and fused multiply-adds (so that the compiler can
