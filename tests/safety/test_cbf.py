@@ -137,3 +137,15 @@ def test_margins_from_the_covariance():
     cov = np.kron(np.ones((2, 2)), 0.25 * np.eye(2))
     assert margins(cov + 1e-12 * np.eye(4), 2.0, 10.0)[0, 1] == pytest.approx(0.0, abs=1e-5)
     assert margins(100 * np.eye(4), 2.0, 1.0)[0, 1] == 1.0  # capped
+    # A general covariance: kappa sqrt(largest eigenvalue of Cov(p_i - p_j)), every pair.
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((10, 10))
+    cov = A @ A.T / 10
+    m = margins(cov, 2.0, 10.0)
+    for i in range(5):
+        for j in range(5):
+            E = np.zeros((2, 10))
+            E[:, 2 * i : 2 * i + 2] += np.eye(2)
+            E[:, 2 * j : 2 * j + 2] -= np.eye(2)
+            largest = np.linalg.eigvalsh(E @ cov @ E.T)[-1]
+            assert m[i, j] == pytest.approx(2 * np.sqrt(max(largest, 0.0)), rel=1e-12, abs=1e-7)

@@ -100,8 +100,11 @@ def margins(robot_cov: np.ndarray, kappa: float, cap: float) -> np.ndarray:
     cov_diff = (
         diagonal[:, None] + diagonal[None, :] - blocks - np.swapaxes(blocks, 0, 1)
     )  # P_ii + P_jj - P_ij - P_ji
-    cov_diff = 0.5 * (cov_diff + np.swapaxes(cov_diff, -1, -2))
-    largest = np.linalg.eigvalsh(cov_diff)[..., -1]
+    # The largest eigenvalue of each symmetric 2 x 2 [[a, b], [b, c]], in closed form
+    # (a batched eigvalsh of N^2 tiny matrices costs more than the QP's assembly).
+    a, c = cov_diff[..., 0, 0], cov_diff[..., 1, 1]
+    b = 0.5 * (cov_diff[..., 0, 1] + cov_diff[..., 1, 0])
+    largest = 0.5 * (a + c) + np.hypot(0.5 * (a - c), b)
     m = np.minimum(kappa * np.sqrt(np.maximum(largest, 0.0)), cap)
     np.fill_diagonal(m, 0.0)
     return m
