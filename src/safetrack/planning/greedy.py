@@ -71,7 +71,7 @@ class GreedyPlanner(Planner):
             q[i] = positions[i, best]
         # The last round's winner is evaluated at the final configuration: its f is the answer.
         values = objective.combine(np.array([trace_robots]), np.array([trace_targets]))
-        return _result(values, 0, chosen, n * c)
+        return _result(values, chosen, n * c)
 
     @staticmethod
     def _choose_one_at_a_time(problem, U, xhat, chosen) -> PlanResult:
@@ -85,16 +85,17 @@ class GreedyPlanner(Planner):
                     best_value, best, best_values = value.total[0], k, value
             chosen[i] = U[best]
             q[i] = xhat[i] + U[best]
-        return _result(best_values, 0, chosen, xhat.shape[0] * U.shape[0])
+        return _result(best_values, chosen, xhat.shape[0] * U.shape[0])
 
 
-def _result(values, index: int, chosen: np.ndarray, evaluations: int) -> PlanResult:
+def _result(values, chosen: np.ndarray, evaluations: int) -> PlanResult:
+    """The result from f's values (each (1,)) at the final configuration."""
     return PlanResult(
         planner="greedy",
         controls=chosen,
-        objective=float(values.total[index]),
-        trace_robots=float(values.trace_robots[index]),
-        trace_targets=float(values.trace_targets[index]),
+        objective=float(values.total[0]),
+        trace_robots=float(values.trace_robots[0]),
+        trace_targets=float(values.trace_targets[0]),
         evaluations=evaluations,
         time_ms=0.0,
     )
