@@ -57,15 +57,31 @@ def _progress(quiet: bool, description: str, unit: str):
 def _run(args: argparse.Namespace) -> int:
     from safetrack.config import load_scenario
     from safetrack.sim.loop import run_scenario
-    from safetrack.sim.output import write_run
 
     scenario = load_scenario(
         args.scenario, seed=args.seed, steps=args.steps, planner=args.planner, backend=args.backend
     )
+    return _simulate(scenario, run_scenario, args)
+
+
+def _team(args: argparse.Namespace) -> int:
+    from safetrack.config import load_scenario
+    from safetrack.team.launch import run_team
+
+    scenario = load_scenario(
+        args.scenario, seed=args.seed, steps=args.steps, transport=args.transport, loss=args.loss
+    )
+    return _simulate(scenario, run_team, args)
+
+
+def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
+    """Run ``simulate(scenario, progress)`` and write its results (run and team)."""
+    from safetrack.sim.output import write_run
+
     out = Path(args.out) if args.out else Path("results") / scenario.name
     update, close = _progress(args.quiet, scenario.name, "step")
     try:
-        result = run_scenario(
+        result = simulate(
             scenario, progress=None if update is None else lambda t: update(t, scenario.steps)
         )
     finally:
@@ -80,6 +96,15 @@ def _run(args: argparse.Namespace) -> int:
             f"{summary['min_lambda2']['true']:.3g}, min true distance "
             f"{summary['min_distance']['true']:.3g} m; QP {summary['qp']}"
         )
+        if "team" in summary:
+            team = summary["team"]
+            lost = ", ".join(f"robot {f['robot']} at step {f['step']}" for f in team["faults"])
+            print(
+                f"  team ({team['transport']}): {team['messages_delivered']} messages delivered, "
+                f"{team['messages_dropped']} dropped, {team['bytes_delivered_per_step']:.0f} B "
+                f"per step; median step {team['median_step_wall_ms']:.1f} ms; "
+                f"lost: {lost or 'none'}"
+            )
     return 0
 
 
@@ -194,6 +219,23 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-animation", action="store_true", help="skip animation.gif")
     run.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
     run.set_defaults(handler=_run)
+
+    team = commands.add_parser(
+        "team",
+        help="run a scenario in team mode: one node per robot, each with its own belief",
+        description="Team mode (every robot its own node, with its own belief, hearing only "
+        "what the emulated radio delivers): writes what `run` writes plus network.csv and "
+        "figures/network.png. Scenario blocks team:, network:, failures:.",
+    )
+    team.add_argument("scenario", metavar="SCENARIO", help="a YAML file or a built-in name")
+    team.add_argument("--transport", choices=["memory", "zenoh"], help="override team.transport")
+    team.add_argument("--out", metavar="DIR", help="output folder (default results/<name>/)")
+    team.add_argument("--seed", type=int, help="override the scenario's seed")
+    team.add_argument("--steps", type=int, help="override the number of steps")
+    team.add_argument("--loss", type=float, help="override network.loss, in [0, 1)")
+    team.add_argument("--no-animation", action="store_true", help="skip animation.gif")
+    team.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
+    team.set_defaults(handler=_team)
 
     comp = commands.add_parser(
         "compare",

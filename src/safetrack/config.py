@@ -215,6 +215,35 @@ class QuadrotorConfig(Strict):
     target_max_turn_rate: PositiveFloat = 1.5  # rad/s
 
 
+# ---------------------------------------------------------------------------------------
+# team mode (DESIGN section 7)
+
+
+class TeamConfig(Strict):
+    """Team mode: one robot node per robot, each with its own belief (``safetrack team``)."""
+
+    transport: Literal["memory", "zenoh"] = "memory"  # in-process, or a Zenoh peer each
+    estimation: Literal["flood"] = "flood"  # how measurements reach the other robots
+    # replicated: every robot plans for the team and keeps its row; sequential: Algorithm 1
+    # distributed, robot i decides its own round once robots 0..i-1's choices reached it.
+    planning: Literal["replicated", "sequential"] = "replicated"
+    max_hops: Annotated[int, Field(ge=1)] | None = None  # relay sub-rounds; None = N - 1
+    step_timeout: PositiveFloat = 2.0  # s of wall time a robot may take to answer (zenoh)
+
+
+class NetworkConfig(Strict):
+    """The emulated radio: range safety.comm_range (true distance), seeded loss."""
+
+    loss: Annotated[float, Field(ge=0, lt=1)] = 0.0  # probability a delivery is dropped
+
+
+class FailureConfig(Strict):
+    """A robot that dies: its process is killed at the start of ``step``."""
+
+    robot: Annotated[int, Field(ge=0)]
+    step: Annotated[int, Field(ge=1)]
+
+
 class Scenario(Strict):
     name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")] = "scenario"
     seed: Annotated[int, Field(ge=0)] = 0
@@ -227,6 +256,9 @@ class Scenario(Strict):
     safety: SafetyConfig = SafetyConfig()
     backend: Literal["kinematic", "quadrotor"] = "kinematic"
     quadrotor: QuadrotorConfig = QuadrotorConfig()
+    team: TeamConfig = TeamConfig()
+    network: NetworkConfig = NetworkConfig()
+    failures: list[FailureConfig] = []
 
 
 # ---------------------------------------------------------------------------------------
@@ -420,9 +452,18 @@ def read_scenario_data(source: str | Path) -> tuple[dict, str]:
     return data, where
 
 
+# Command-line overrides that set a field inside a block: name -> (block, field).
+_NESTED_OVERRIDES = {
+    "planner": ("planner", "kind"),
+    "transport": ("team", "transport"),
+    "loss": ("network", "loss"),
+}
+
+
 def load_scenario(source: str | Path, **overrides: Any) -> Scenario:
-    """A validated scenario from a built-in name or a YAML file, with top-level overrides
-    (``seed``, ``steps``, ``backend``, ``planner`` = a planner kind) applied first."""
+    """A validated scenario from a built-in name or a YAML file, with overrides applied
+    first: top-level keys (``seed``, ``steps``, ``backend``) and ``planner`` (a planner
+    kind), ``transport`` (team.transport), ``loss`` (network.loss)."""
     data, where = read_scenario_data(source)
     if not isinstance(data, dict):
         raise InputError(f"{where}: a scenario must be a mapping of keys")
@@ -430,8 +471,9 @@ def load_scenario(source: str | Path, **overrides: Any) -> Scenario:
     for key, value in overrides.items():
         if value is None:
             continue
-        if key == "planner":
-            data["planner"] = {**(data.get("planner") or {}), "kind": value}
+        if key in _NESTED_OVERRIDES:
+            block, field = _NESTED_OVERRIDES[key]
+            data[block] = {**(data.get(block) or {}), field: value}
         else:
             data[key] = value
     scenario = validate(Scenario, data, where)
@@ -476,6 +518,7 @@ def check_scenario(scenario: Scenario, where: str) -> None:
                 fail("targets.motion.waypoints: each route is a non-empty list of [x, y]")
     if any(i >= n for i in scenario.model.gps_denied):
         fail(f"model.gps_denied: indices must be below the {n} robots")
+    check_team(scenario, n, fail)
     if scenario.safety.enabled and robots is not None and n > 1:
         from safetrack.safety.connectivity import algebraic_connectivity, min_distance
 
@@ -491,3 +534,24 @@ def check_scenario(scenario: Scenario, where: str) -> None:
                 "robots.initial: the initial team is disconnected at "
                 f"safety.comm_range = {scenario.safety.comm_range:g}"
             )
+
+
+def check_team(scenario: Scenario, n: int, fail) -> None:
+    """Team-mode checks across fields (DESIGN 7): failures name existing robots and steps
+    of the run, once each, and leave a robot alive; sequential planning is greedy's."""
+    killed: set[int] = set()
+    for k, failure in enumerate(scenario.failures):
+        if failure.robot >= n:
+            fail(f"failures.{k}.robot: no robot {failure.robot} (the team has {n}: 0..{n - 1})")
+        if failure.step > scenario.steps:
+            fail(f"failures.{k}.step: {failure.step} is beyond steps = {scenario.steps}")
+        if failure.robot in killed:
+            fail(f"failures.{k}.robot: robot {failure.robot} is already listed as failing")
+        killed.add(failure.robot)
+    if killed and len(killed) == n:
+        fail("failures: every robot would die; at least one must survive")
+    if scenario.team.planning == "sequential" and scenario.planner.kind != "greedy":
+        fail(
+            "team.planning: sequential is the distributed greedy (Algorithm 1) and needs "
+            f"planner.kind greedy, not {scenario.planner.kind}"
+        )

@@ -23,3 +23,8 @@ def candidate_inputs(config: CandidatesConfig, magnitude: float | None = None) -
     rings = [r * ring for r in (radius, *config.magnitudes)]
     zero = [np.zeros((1, 2))] if config.include_zero else []
     return np.concatenate(zero + rings)
+
+
+def closed_loop_inputs(config: CandidatesConfig, u_max: float) -> np.ndarray:
+    """U of a closed-loop run: the configured magnitude, else the speed limit u_max."""
+    return candidate_inputs(config, u_max if config.magnitude is None else config.magnitude)

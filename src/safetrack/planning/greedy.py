@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from safetrack.planning import kernels
 from safetrack.planning.base import Planner, PlanningProblem, PlanResult
+from safetrack.planning.objective import ObjectiveValues
 from safetrack.planning.reference import ekf_objective
 
 
@@ -32,12 +35,35 @@ class GreedyPlanner(Planner):
         self.batched = batched
 
     def choose(self, problem: PlanningProblem, rng: np.random.Generator) -> PlanResult:
+        if not self.batched:
+            xhat = problem.belief.robot_mean
+            return self._choose_one_at_a_time(
+                problem, problem.candidates, xhat, np.zeros_like(xhat)
+            )
+        chosen, values = self.rounds(problem)
+        n, c = chosen.size, problem.candidates.shape[0]
+        return _result(values, problem.candidates[chosen], n * c)
+
+    def rounds(
+        self,
+        problem: PlanningProblem,
+        fixed: Mapping[int, int] | None = None,
+        last: int | None = None,
+    ) -> tuple[np.ndarray, ObjectiveValues]:
+        """Algorithm 1's rounds 0..``last`` (default: every robot): the candidate index each
+        robot chose (int, (last + 1,)) and f's values at the configuration they reach.
+
+        ``fixed`` maps a robot to a candidate index decided elsewhere (team mode's
+        distributed greedy: the choices of earlier robots received over the radio); its
+        round applies that candidate instead of searching. A round that applies the
+        candidate the search would have chosen leaves the same state, bit for bit.
+        """
+        fixed = fixed or {}
         U = problem.candidates  # (C, 2)
         xhat = problem.belief.robot_mean  # (N, 2)
         n, c = xhat.shape[0], U.shape[0]
-        chosen = np.zeros_like(xhat)
-        if not self.batched:
-            return self._choose_one_at_a_time(problem, U, xhat, chosen)
+        last = n - 1 if last is None else last
+        chosen = np.zeros(last + 1, dtype=int)
         objective = problem.objective()
         # Every position a robot can take this decision: its C candidates, then (index C)
         # where it stands until its round. The targets' information from each, computed once.
@@ -53,25 +79,26 @@ class GreedyPlanner(Planner):
         else:  # placeholders the round does not read
             Lambda, W_i = np.zeros((0, 0)), np.zeros((c + 1, 0, 0, 0))
             robot_scale = objective.fixed_robot_trace
-        for i in range(n):
+        for i in range(last + 1):
+            # A fixed round offers the round only its one candidate (and where it stands).
+            offered = np.array([fixed[i], c]) if i in fixed else slice(None)
             if moving:  # robot i's pair weights with every robot at q, at each position
-                W_i = objective.weights_between(positions[i][:, None, :], q[None])
+                W_i = objective.weights_between(positions[i][offered][:, None, :], q[None])
             best, trace_robots, trace_targets = kernels.greedy_round(
                 Lambda,
                 posterior,
                 i,
                 W_i,
-                information[i],
+                information[i][offered],
                 moving,
                 robot_scale,
                 objective.weight_robots,
                 objective.weight_targets,
             )
-            chosen[i] = U[best]
-            q[i] = positions[i, best]
+            chosen[i] = fixed[i] if i in fixed else best
+            q[i] = positions[i, chosen[i]]
         # The last round's winner is evaluated at the final configuration: its f is the answer.
-        values = objective.combine(np.array([trace_robots]), np.array([trace_targets]))
-        return _result(values, chosen, n * c)
+        return chosen, objective.combine(np.array([trace_robots]), np.array([trace_targets]))
 
     @staticmethod
     def _choose_one_at_a_time(problem, U, xhat, chosen) -> PlanResult:

@@ -20,7 +20,7 @@ from safetrack.estimation import make_estimator
 from safetrack.estimation.belief import Belief
 from safetrack.models import SystemModel
 from safetrack.planning import PlanningProblem, get_planner
-from safetrack.planning.candidates import candidate_inputs
+from safetrack.planning.candidates import closed_loop_inputs
 from safetrack.safety.cbf import QPStatus, SafetyFilter
 from safetrack.sim.metrics import estimate_metrics, planned_metrics
 from safetrack.sim.world import World
@@ -49,6 +49,10 @@ class RunResult:
     u: np.ndarray
     metrics: list[dict]
     backend_metrics: dict = field(default_factory=dict)  # per-step extras of a backend
+    # Team mode (safetrack.team): network.csv rows, and the faults, transport and extra
+    # arrays (alive, every robot's own estimates) that summary.json and trajectory.npz add.
+    network: list[dict] = field(default_factory=list)
+    team: dict = field(default_factory=dict)
 
     @property
     def fallbacks(self) -> int:
@@ -87,7 +91,7 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
     belief = initial_belief(scenario, model, world, rng)
     ekf = make_estimator(model)
     planner = get_planner(scenario.planner)
-    candidates = candidate_inputs(scenario.planner.candidates, _magnitude(scenario))
+    candidates = closed_loop_inputs(scenario.planner.candidates, scenario.robots.u_max)
     safety = SafetyFilter(scenario.safety, scenario.robots.u_max)
     comm_range = scenario.safety.comm_range
 
@@ -143,11 +147,6 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
             progress(t)
     extras = getattr(world.robots, "metrics", lambda: {})()
     return history.result(scenario, extras)
-
-
-def _magnitude(scenario: Scenario) -> float:
-    configured = scenario.planner.candidates.magnitude
-    return scenario.robots.u_max if configured is None else configured
 
 
 class _History:

@@ -52,13 +52,34 @@ def summary(result: RunResult) -> dict:
         },
         "qp": {status: statuses.count(status) for status in sorted(set(statuses))},
         "backend": result.backend_metrics.get("summary", {}),
+        **({"team": team_summary(result)} if result.network else {}),
     }
 
 
-def metrics_csv(rows: list[dict]) -> str:
+def team_summary(result: RunResult) -> dict:
+    """Team mode's headline numbers: transport, faults, radio totals, belief spread."""
+    rows = result.network[1:]
+    total = lambda key: int(sum(row[key] for row in rows))  # noqa: E731
+    steps = max(len(rows), 1)
+    return {
+        "transport": result.team["transport"],
+        "faults": result.team["faults"],
+        "messages_delivered": total("messages_delivered"),
+        "messages_dropped": total("messages_dropped"),
+        "bytes_delivered_per_step": total("bytes_delivered") / steps,
+        "timeouts": total("timeouts"),
+        "max_belief_spread": {
+            "robots": max((row["belief_spread_robots"] for row in rows), default=0.0),
+            "targets": max((row["belief_spread_targets"] for row in rows), default=0.0),
+        },
+        "median_step_wall_ms": float(np.median([row["step_wall_ms"] for row in rows])),
+    }
+
+
+def metrics_csv(rows: list[dict], known: tuple[str, ...] = COLUMNS) -> str:
     buffer = io.StringIO()
-    extra = [k for row in rows for k in row if k not in COLUMNS]
-    columns = list(COLUMNS) + list(dict.fromkeys(extra))  # a backend's columns, in order
+    extra = [k for row in rows for k in row if k not in known]
+    columns = list(known) + list(dict.fromkeys(extra))  # a backend's columns, in order
     writer = csv.DictWriter(buffer, fieldnames=columns, restval="", lineterminator="\n")
     writer.writeheader()
     for row in rows:
@@ -85,7 +106,14 @@ def write_run(result: RunResult, out: str | Path, animation: bool = True) -> Pat
                 u_des=result.u_des,
                 u=result.u,
                 **{k: v for k, v in result.backend_metrics.items() if k != "summary"},
+                **result.team.get("arrays", {}),
             )
+    if result.network:
+        from safetrack.team.launch import NETWORK_COLUMNS
+        from safetrack.viz.plots import plot_network
+
+        write_text(out / "network.csv", metrics_csv(result.network, NETWORK_COLUMNS))
+        plot_network(result, out / "figures" / "network.png")
     plot_fig2(result, out / "figures" / "fig2.png")
     plot_map(result, out / "figures" / "map.png")
     if "positions_3d" in result.backend_metrics:

@@ -98,6 +98,42 @@ def fig2_column(axes, metrics: list[dict], eps: float, d_min: float, title: str 
         ax.legend(fontsize=7, loc="best")
 
 
+def plot_network(result, path: str | Path) -> None:
+    """Team mode: messages and bytes the radio carried per step, the belief spread
+    between robots, the live robots; failure steps marked."""
+    rows = result.network
+    step = np.array([row["step"] for row in rows])
+    col = lambda key: np.array([row[key] for row in rows], dtype=float)  # noqa: E731
+    fig, axes = plt.subplots(4, 1, figsize=(6, 9), sharex=True)
+    ax_msg, ax_bytes, ax_spread, ax_live = axes
+    ax_msg.plot(step, col("messages_delivered"), label="delivered")
+    ax_msg.plot(step, col("messages_dropped"), label="dropped")
+    ax_msg.plot(step, col("messages_sent"), label="broadcasts sent", ls="--")
+    ax_msg.set_ylabel("messages per step")
+    ax_bytes.plot(step, col("bytes_delivered") / 1e3, color="tab:purple", label="delivered")
+    ax_bytes.set_ylabel("kB per step")
+    ax_spread.semilogy(
+        step, np.maximum(col("belief_spread_robots"), 1e-12), color=ROBOT_COLOR, label="robots"
+    )
+    ax_spread.semilogy(
+        step, np.maximum(col("belief_spread_targets"), 1e-12), color=TARGET_COLOR, label="targets"
+    )
+    ax_spread.set_ylabel("belief spread [m]")
+    ax_live.step(step, col("live_robots"), where="post", color="k", label="live robots")
+    ax_live.set_ylabel("live robots")
+    ax_live.set_xlabel("step")
+    for fault in result.team.get("faults", []):
+        for ax in axes:
+            ax.axvline(fault["step"], color="tab:red", lw=0.8, ls=":")
+    ax_live.plot([], [], color="tab:red", lw=0.8, ls=":", label="robot lost")
+    ax_msg.set_title(f"{result.scenario.name}: team network ({result.team.get('transport')})")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    save(fig, path)
+
+
 def plot_fig2(result, path: str | Path) -> None:
     fig, axes = plt.subplots(4, 1, figsize=(5, 10), sharex=True)
     s = result.scenario
@@ -152,6 +188,8 @@ def draw_map(ax, result, t: int, trail: bool = True) -> None:
             ax.plot(true_t[:, j, 0], true_t[:, j, 1], color=TARGET_COLOR, lw=1, ls="--", alpha=0.7)
     for i in range(n):
         P = result.robot_cov[t][2 * i : 2 * i + 2, 2 * i : 2 * i + 2]
+        if not np.all(np.isfinite(P)):  # team mode: a robot that died
+            continue
         ax.add_patch(covariance_ellipse(result.est_robots[t, i], P, color=ROBOT_COLOR, lw=0.8))
     for j in range(true_t.shape[1]):
         P = result.target_cov[t][j, :2, :2]
@@ -197,7 +235,7 @@ def draw_map(ax, result, t: int, trail: bool = True) -> None:
 def set_map_limits(ax, result) -> None:
     """Equal-aspect limits that hold every true position of the run, with a margin."""
     points = np.concatenate([result.true_robots.reshape(-1, 2), result.true_targets.reshape(-1, 2)])
-    low, high = points.min(axis=0) - 3.0, points.max(axis=0) + 3.0
+    low, high = np.nanmin(points, axis=0) - 3.0, np.nanmax(points, axis=0) + 3.0
     center, half = (low + high) / 2, (high - low).max() / 2
     ax.set_xlim(center[0] - half, center[0] + half)
     ax.set_ylim(center[1] - half, center[1] + half)

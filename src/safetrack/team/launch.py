@@ -1,0 +1,399 @@
+"""Team mode's world side (DESIGN 7): the truth, the radio, membership and the clock.
+
+One step t, in synchronous sub-rounds (the world and the radio are the clock):
+
+1. planning sub-rounds (``team.planning``: none to deliver when replicated, the
+   distributed greedy's choices when sequential), then every robot's :class:`Action`;
+2. the world moves by the inputs applied and draws the measurements of the true state,
+   exactly as the centralized loop does (same Generator, same order), and gives robot i
+   only its own readings;
+3. estimation sub-rounds (``flood``: each robot relays the packets it has not sent yet, at
+   most ``team.max_hops`` times), then every robot's :class:`Report` of its belief.
+
+Failures kill a robot's node at the start of their step; the world lands it (out of the
+plane: no measurements, no radio) and waits until membership has told every survivor, so
+the step that follows is the same under every transport. metrics.csv is computed over the
+live robots from their own beliefs (DESIGN 7.5); network.csv counts the radio.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from safetrack.config import Scenario
+from safetrack.estimation.belief import Belief
+from safetrack.models import SystemModel
+from safetrack.models.measurements import Measurements
+from safetrack.safety.cbf import QPStatus
+from safetrack.safety.connectivity import algebraic_connectivity, min_distance
+from safetrack.sim.loop import RunResult, initial_belief
+from safetrack.sim.metrics import estimate_metrics, planned_metrics
+from safetrack.sim.world import World
+from safetrack.team.messages import Briefing, EndPhase, Packet, Round, Sensed
+from safetrack.team.radio import Radio, RadioCounts
+from safetrack.team.transport import make_transport
+
+NETWORK_COLUMNS = (
+    "step",
+    "live_robots",
+    "sub_rounds",
+    "messages_sent",
+    "messages_delivered",
+    "messages_dropped",
+    "bytes_delivered",
+    "belief_spread_robots",
+    "belief_spread_targets",
+    "step_wall_ms",
+    "timeouts",
+    "transport_bytes",
+)
+# The worst status of the robots' filters is the step's (solved < relaxed < fallback).
+_SEVERITY = {s.value: k for k, s in enumerate(QPStatus)}
+
+
+def run_team(scenario: Scenario, progress: Callable[[int], None] | None = None) -> RunResult:
+    """Team mode on ``scenario`` (its ``team``, ``network`` and ``failures`` blocks);
+    ``progress(t)`` is called after each step."""
+    rng = np.random.default_rng(scenario.seed)
+    model = SystemModel.from_config(scenario.model, scenario.dt)
+    world = World(scenario, model, rng)
+    prior = initial_belief(scenario, model, world, rng)
+    n, m = prior.n_robots, prior.n_targets
+    alive = np.ones(n, dtype=bool)
+    radio = Radio(n, scenario.safety.comm_range, scenario.network.loss, scenario.seed)
+    failing = {}
+    for failure in scenario.failures:
+        failing.setdefault(failure.step, []).append(failure.robot)
+    briefings = {i: _briefing(scenario, prior, i) for i in range(n)}
+    history = _TeamHistory(n, m, scenario)
+    faults: list[dict] = []
+    comm_range = scenario.safety.comm_range
+
+    transport = make_transport(scenario.team.transport, scenario.team.step_timeout)
+    with transport:
+        transport.start(briefings)
+        reports = {i: _prior_report(prior, i) for i in range(n)}
+        row = {
+            "step": 0,
+            **estimate_metrics(prior, world.robot_positions, world.target_positions, comm_range),
+        }
+        row.update(
+            lambda2_planned=row["lambda2_est"],
+            min_dist_planned=row["min_dist_est"],
+            plan_ms=0.0,
+            safety_ms=0.0,
+            estimate_ms=0.0,
+            qp_status="",
+            qp_mode="",
+            qp_scale=1.0,
+            qp_slack=0.0,
+            qp_active="",
+        )
+        history.record(
+            world, alive, reports, row, _network_row(0, alive, 0, RadioCounts(), reports, 0.0, 0, 0)
+        )
+        for t in range(1, scenario.steps + 1):
+            start = time.perf_counter()
+            timeouts_before, bytes_before = _transport_counts(transport)
+            for robot in failing.get(t, []):
+                noticed = transport.kill(robot)
+                alive[robot] = False
+                faults.append({"robot": robot, "step": t, "kind": "killed", "noticed_s": noticed})
+            for robot in sorted(transport.lost()):
+                alive[robot] = False
+                faults.append({"robot": robot, "step": t, "kind": "died", "noticed_s": None})
+            live = np.flatnonzero(alive).tolist()
+            counts, sub_rounds = RadioCounts(), 0
+
+            inbox, used = _sub_rounds(
+                transport, radio, world, alive, t, "plan", counts, _plan_rounds(scenario, len(live))
+            )
+            sub_rounds += used
+            actions = transport.exchange({i: EndPhase(t, "plan", inbox[i]) for i in live})
+            u = np.zeros((n, 2))
+            for i in live:
+                if actions.get(i) is not None:
+                    u[i] = actions[i].u
+            world.step(u, rng)
+            z = world.measure(rng)
+            transport.exchange({i: Sensed(t, _readings(z, i, t, alive)) for i in live})
+            hops = scenario.team.max_hops or max(len(live) - 1, 1)
+            inbox, used = _sub_rounds(transport, radio, world, alive, t, "estimate", counts, hops)
+            sub_rounds += used
+            answers = transport.exchange({i: EndPhase(t, "estimate", inbox[i]) for i in live})
+            previous = reports
+            reports = {i: answers.get(i) or previous[i] for i in live}
+
+            row = _metrics_row(t, reports, previous, actions, u, world, alive, comm_range)
+            row.update(world.step_metrics())
+            timeouts_after, bytes_after = _transport_counts(transport)
+            history.record(
+                world,
+                alive,
+                reports,
+                row,
+                _network_row(
+                    t,
+                    alive,
+                    sub_rounds,
+                    counts,
+                    reports,
+                    1e3 * (time.perf_counter() - start),
+                    timeouts_after - timeouts_before,
+                    bytes_after - bytes_before,
+                ),
+                u,
+                actions,
+            )
+            if progress is not None:
+                progress(t)
+    extras = getattr(world.robots, "metrics", lambda: {})()
+    return history.result(scenario, extras, faults, scenario.team.transport)
+
+
+def _transport_counts(transport) -> tuple[int, int]:
+    return getattr(transport, "timeouts", 0), transport.bytes
+
+
+def _plan_rounds(scenario: Scenario, live: int) -> int:
+    """Sub-rounds the planning phase may take: none to wait for when replicated; the
+    distributed greedy's last deadline plus the hops to spread its choice."""
+    if scenario.team.planning == "replicated":
+        return 1
+    hops = scenario.team.max_hops or max(live - 1, 1)
+    return 1 + live * hops
+
+
+def _sub_rounds(transport, radio, world, alive, step, phase, counts, max_rounds):
+    """Run a phase's sub-rounds until nothing is left to send (and, planning, every robot
+    has decided) or max_rounds; returns the last deliveries and the sub-rounds used."""
+    live = np.flatnonzero(alive).tolist()
+    inbox: dict[int, list] = {i: [] for i in live}
+    for r in range(1, max_rounds + 1):
+        answers = transport.exchange({i: Round(step, phase, r, inbox[i]) for i in live})
+        broadcasts = {i: a.records for i, a in answers.items() if a is not None}
+        if not any(broadcasts.values()) and all(a.done for a in answers.values() if a):
+            return {i: [] for i in live}, r - 1
+        inbox, delivered = radio.deliver(broadcasts, world.robot_positions, alive)
+        counts.add(delivered)
+    return inbox, max_rounds
+
+
+def _briefing(scenario: Scenario, prior: Belief, robot: int) -> Briefing:
+    return Briefing(
+        robot=robot,
+        members=list(range(prior.n_robots)),
+        scenario=scenario.model_dump(mode="json"),
+        robot_mean=prior.robot_mean.tolist(),
+        robot_cov=prior.robot_cov.tolist(),
+        target_mean=prior.target_mean.tolist(),
+        target_cov=prior.target_cov.tolist(),
+    )
+
+
+def _prior_report(prior: Belief, robot: int):
+    from safetrack.team.messages import Report
+
+    return Report(
+        robot,
+        0,
+        list(range(prior.n_robots)),
+        prior.robot_mean.tolist(),
+        prior.robot_cov.tolist(),
+        prior.target_mean.tolist(),
+        prior.target_cov.tolist(),
+        0.0,
+        0,
+    )
+
+
+def _readings(z: Measurements, i: int, step: int, alive: np.ndarray) -> Packet:
+    """Robot i's own readings of the step: its GPS fix, the live robots and the targets it
+    measured (world-drawn, as the centralized loop draws them)."""
+    robots = np.flatnonzero(z.robots_valid[i] & alive)
+    targets = np.flatnonzero(z.targets_valid[i])
+    return Packet(
+        origin=i,
+        step=step,
+        gps=z.gps[i].tolist() if z.gps_valid[i] else None,
+        robot_ids=robots.tolist(),
+        robot_z=z.robots[i, robots].tolist(),
+        target_ids=targets.tolist(),
+        target_z=z.targets[i, targets].tolist(),
+    )
+
+
+def report_belief(report) -> Belief:
+    return Belief(
+        np.asarray(report.robot_mean, dtype=float),
+        np.asarray(report.robot_cov, dtype=float),
+        np.asarray(report.target_mean, dtype=float),
+        np.asarray(report.target_cov, dtype=float),
+    )
+
+
+def _metrics_row(t, reports, previous, actions, u, world, alive, comm_range) -> dict:
+    """DESIGN 7.5: errors, traces and NEES are the mean over live robots of each robot's
+    own belief; lambda2_est and min_dist_est the minimum over robots; ``planned`` is each
+    robot's own estimate of itself plus its own input."""
+    live = np.flatnonzero(alive).tolist()
+    true_robots, true_targets = world.robot_positions, world.target_positions
+    rows = [
+        estimate_metrics(
+            report_belief(reports[i]), true_robots[reports[i].members], true_targets, comm_range
+        )
+        for i in live
+    ]
+    mean = lambda key: float(np.mean([r[key] for r in rows]))  # noqa: E731
+    row = {"step": t}
+    for key in (
+        "sq_err_robots",
+        "sq_err_targets",
+        "trace_robots",
+        "trace_targets",
+        "nees_robots",
+        "nees_targets",
+    ):
+        row[key] = mean(key)
+    row["lambda2_est"] = min(r["lambda2_est"] for r in rows)
+    row["min_dist_est"] = min(r["min_dist_est"] for r in rows)
+    row["lambda2_true"] = algebraic_connectivity(true_robots[live], comm_range)
+    row["min_dist_true"] = min_distance(true_robots[live])
+    planned = np.array(
+        [np.asarray(previous[i].robot_mean)[previous[i].members.index(i)] + u[i] for i in live]
+    )
+    row.update(planned_metrics(planned, comm_range))
+    acted = [actions[i] for i in live if actions.get(i) is not None]
+    worst = max(acted, key=lambda a: _SEVERITY[a.qp_status]) if acted else None
+    row.update(
+        plan_ms=max((a.plan_ms for a in acted), default=0.0),
+        safety_ms=max((a.safety_ms for a in acted), default=0.0),
+        estimate_ms=max(reports[i].estimate_ms for i in live),
+        qp_status=worst.qp_status if worst else "timeout",
+        qp_mode=worst.qp_mode if worst else "",
+        qp_scale=worst.qp_scale if worst else 0.0,
+        qp_slack=worst.qp_slack if worst else 0.0,
+        qp_active=worst.qp_active if worst else "",
+    )
+    return row
+
+
+def _estimates(reports, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every robot's estimate of every robot (N, N, 2) and target (N, M, 2); NaN where a
+    robot holds none (dead, or not its member)."""
+    robots = np.full((n, n, 2), np.nan)
+    targets = np.full((n, m, 2), np.nan)
+    for i, report in reports.items():
+        robots[i, report.members] = report.robot_mean
+        targets[i] = np.asarray(report.target_mean)[:, :2]
+    return robots, targets
+
+
+def _spread(estimates: np.ndarray) -> float:
+    """The largest distance between two robots' estimates of the same body (m)."""
+    gaps = estimates[:, None] - estimates[None, :]  # (R, R, B, 2)
+    distance = np.sqrt(np.einsum("ijbk,ijbk->ijb", gaps, gaps))
+    return float(np.nanmax(distance)) if np.isfinite(distance).any() else 0.0
+
+
+def _network_row(t, alive, sub_rounds, counts, reports, wall_ms, timeouts, transport_bytes):
+    live = np.flatnonzero(alive)
+    n = alive.size
+    m = len(next(iter(reports.values())).target_mean)
+    robots, targets = _estimates({i: reports[i] for i in live}, n, m)
+    return {
+        "step": t,
+        "live_robots": int(live.size),
+        "sub_rounds": sub_rounds,
+        "messages_sent": counts.messages_sent,
+        "messages_delivered": counts.messages_delivered,
+        "messages_dropped": counts.messages_dropped,
+        "bytes_delivered": counts.bytes_delivered,
+        "belief_spread_robots": _spread(robots[live][:, live]),
+        "belief_spread_targets": _spread(targets[live]),
+        "step_wall_ms": wall_ms,
+        "timeouts": timeouts,
+        "transport_bytes": transport_bytes,
+    }
+
+
+class _TeamHistory:
+    """The per-step arrays of a team run, at full team size: NaN where a robot is dead.
+    est_*, robot_cov and target_cov are the belief of the lowest-indexed live robot;
+    ``beliefs_robots`` (T+1, N, N, 2) / ``beliefs_targets`` (T+1, N, M, 2) hold every
+    robot's own estimates."""
+
+    def __init__(self, n: int, m: int, scenario: Scenario):
+        self.n, self.m = n, m
+        self.lists: dict[str, list] = {
+            k: []
+            for k in (
+                "true_robots",
+                "est_robots",
+                "robot_cov",
+                "true_targets",
+                "est_targets",
+                "target_cov",
+                "u_des",
+                "u",
+                "alive",
+                "beliefs_robots",
+                "beliefs_targets",
+            )
+        }
+        self.metrics: list[dict] = []
+        self.network: list[dict] = []
+
+    def record(self, world, alive, reports, row, network_row, u=None, actions=None):
+        n = self.n
+        live = np.flatnonzero(alive)
+        true_robots = world.robot_positions.copy()
+        true_robots[~alive] = np.nan
+        reference = reports[int(live[0])]
+        members = np.asarray(reference.members)
+        est = np.full((n, 2), np.nan)
+        est[members] = reference.robot_mean
+        cov = np.full((2 * n, 2 * n), np.nan)
+        rows = np.stack([2 * members, 2 * members + 1], axis=1).ravel()
+        cov[np.ix_(rows, rows)] = reference.robot_cov
+        robots, targets = _estimates({i: reports[i] for i in live}, n, self.m)
+        for key, value in (
+            ("true_robots", true_robots),
+            ("true_targets", world.target_positions.copy()),
+            ("est_robots", est),
+            ("robot_cov", cov),
+            ("est_targets", np.asarray(reference.target_mean, dtype=float)),
+            ("target_cov", np.asarray(reference.target_cov, dtype=float)),
+            ("alive", alive.copy()),
+            ("beliefs_robots", robots),
+            ("beliefs_targets", targets),
+        ):
+            self.lists[key].append(value)
+        if u is not None:
+            u_des = np.full((n, 2), np.nan)
+            for i, action in actions.items():
+                if action is not None:
+                    u_des[i] = action.u_des
+            applied = u.copy()
+            applied[~alive] = np.nan
+            self.lists["u_des"].append(u_des)
+            self.lists["u"].append(applied)
+        self.metrics.append(row)
+        self.network.append(network_row)
+
+    def result(self, scenario, extras, faults, transport) -> RunResult:
+        arrays = {
+            k: (np.stack(v) if v else np.zeros((0, self.n, 2))) for k, v in self.lists.items()
+        }
+        team_arrays = {k: arrays.pop(k) for k in ("alive", "beliefs_robots", "beliefs_targets")}
+        return RunResult(
+            scenario=scenario,
+            metrics=self.metrics,
+            backend_metrics=extras,
+            network=self.network,
+            team={"faults": faults, "transport": transport, "arrays": team_arrays},
+            **arrays,
+        )

@@ -1,0 +1,236 @@
+"""Every message of team mode, as plain versioned records (DESIGN 7.1).
+
+A record is a frozen dataclass; on the wire it is a msgpack map with its fields by name
+plus ``kind`` (the record's name) and ``v`` (:data:`VERSION`). Field values are only
+integers, floats (IEEE doubles, so numbers round-trip exactly), strings, booleans, nil,
+lists and maps: a node can be written in another language from this file alone. Never
+pickle. Units: metres, metres per step, radians; ``step`` counts planning steps (row t of
+metrics.csv), robots are named by their index in the scenario (``robot``/``origin``).
+
+Between the robots (carried by the radio, counted in network.csv):
+
+- :class:`Packet` -- one robot's measurements of one step and the input it applied in
+  that step (its odometry): ``gps`` [x, y] or nil (no fix), ``robot_ids`` and ``robot_z``
+  (its readings of those robots, one row each, the robot sensor's h), ``target_ids`` and
+  ``target_z`` (likewise for targets, the target sensor's h), ``u`` [ux, uy].
+- :class:`Choice` -- a robot's decision in the distributed greedy (``team.planning:
+  sequential``): the index of its candidate input and the input itself.
+
+Between the world (simulation only) and one robot node, in order each step:
+
+1. :class:`Round` ``phase="plan"``, ``round`` = 1, 2, ...: what the radio delivered in
+   the previous sub-round (``inbox``); the node answers :class:`Broadcast` (what it sends
+   in this sub-round, and whether it is ``done``).
+2. :class:`EndPhase` ``phase="plan"``: the last deliveries; the node answers
+   :class:`Action` (its input u for the step).
+3. :class:`Sensed`: the robot's own readings of the step (a :class:`Packet` without
+   ``u``); the node answers :class:`Ack`.
+4. :class:`Round` / :class:`Broadcast` ``phase="estimate"``, then :class:`EndPhase`: the
+   node answers :class:`Report` (its belief after the update: telemetry for the metrics,
+   never seen by other robots).
+
+Before the first step :class:`Briefing` (the mission: scenario, the common prior, the
+team); :class:`Lost` whenever membership says a robot is gone (answered by :class:`Ack`);
+:class:`Stop` at the end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from safetrack.errors import SafetrackError
+
+VERSION = 1
+
+
+class MessageError(SafetrackError):
+    """Bytes that are not a message of this version."""
+
+
+def _array(value: Any) -> np.ndarray:
+    return np.asarray(value, dtype=float)
+
+
+# -- between robots ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Packet:
+    origin: int
+    step: int
+    gps: list[float] | None
+    robot_ids: list[int]
+    robot_z: list[list[float]]
+    target_ids: list[int]
+    target_z: list[list[float]]
+    u: list[float] | None = None  # the input applied in this step, m
+
+
+@dataclass(frozen=True)
+class Choice:
+    origin: int
+    step: int
+    candidate: int  # index into the candidate set of DESIGN 2.5
+    u_des: list[float]  # that candidate, m
+
+
+# -- world <-> node ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Briefing:
+    robot: int
+    members: list[int]  # the team at the start, by index
+    scenario: dict  # the resolved scenario (as ``safetrack show`` prints it)
+    robot_mean: list[list[float]]  # the common prior, (N, 2) m
+    robot_cov: list[list[float]]  # (2N, 2N) m^2
+    target_mean: list[list[float]]  # (M, d)
+    target_cov: list[list[list[float]]]  # (M, d, d)
+
+
+@dataclass(frozen=True)
+class Round:
+    step: int
+    phase: str  # "plan" | "estimate"
+    round: int  # 1, 2, ...
+    inbox: list = field(default_factory=list)  # Packets and Choices, in delivery order
+
+
+@dataclass(frozen=True)
+class EndPhase:
+    step: int
+    phase: str
+    inbox: list = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Sensed:
+    step: int
+    readings: Packet
+
+
+@dataclass(frozen=True)
+class Lost:
+    robot: int  # the robot that is gone
+
+
+@dataclass(frozen=True)
+class Stop:
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Broadcast:
+    origin: int
+    step: int
+    phase: str
+    round: int
+    records: list  # Packets or Choices this robot sends in this sub-round
+    done: bool  # nothing left to send, and (planning) its own decision made
+
+
+@dataclass(frozen=True)
+class Action:
+    origin: int
+    step: int
+    u: list[float]  # the input it applies, m
+    u_des: list[float]  # the planner's input for itself, m
+    plan_ms: float
+    safety_ms: float
+    qp_status: str
+    qp_mode: str
+    qp_scale: float
+    qp_slack: float
+    qp_active: str
+
+
+@dataclass(frozen=True)
+class Report:
+    origin: int
+    step: int
+    members: list[int]  # the robots its belief holds, in state order
+    robot_mean: list[list[float]]
+    robot_cov: list[list[float]]
+    target_mean: list[list[float]]
+    target_cov: list[list[list[float]]]
+    estimate_ms: float
+    packets: int  # packets of this step it updated with (its own included)
+
+
+@dataclass(frozen=True)
+class Ack:
+    origin: int
+    what: str
+
+
+RECORDS = {
+    cls.__name__: cls
+    for cls in (
+        Packet,
+        Choice,
+        Briefing,
+        Round,
+        EndPhase,
+        Sensed,
+        Lost,
+        Stop,
+        Broadcast,
+        Action,
+        Report,
+        Ack,
+    )
+}
+_NESTED = {"inbox", "records", "readings"}  # fields that hold records
+
+
+def to_wire(record: Any) -> dict:
+    """The record as a plain map (nested records too)."""
+    out: dict[str, Any] = {"kind": type(record).__name__, "v": VERSION}
+    for f in dataclasses.fields(record):
+        value = getattr(record, f.name)
+        if f.name in _NESTED:
+            value = [to_wire(r) for r in value] if isinstance(value, list) else to_wire(value)
+        elif isinstance(value, np.ndarray):
+            value = value.tolist()
+        out[f.name] = value
+    return out
+
+
+def from_wire(data: Any) -> Any:
+    if not isinstance(data, dict) or data.get("v") != VERSION or data.get("kind") not in RECORDS:
+        kind = data.get("kind") if isinstance(data, dict) else type(data).__name__
+        version = data.get("v") if isinstance(data, dict) else None
+        raise MessageError(f"not a version-{VERSION} safetrack message: {kind!r} v{version}")
+    cls = RECORDS[data["kind"]]
+    values = {k: v for k, v in data.items() if k not in ("kind", "v")}
+    for name in _NESTED & values.keys():
+        value = values[name]
+        values[name] = (
+            [from_wire(r) for r in value] if isinstance(value, list) else from_wire(value)
+        )
+    try:
+        return cls(**values)
+    except TypeError as error:
+        raise MessageError(f"{data['kind']}: {error}") from None
+
+
+def encode(record: Any) -> bytes:
+    return msgpack.packb(to_wire(record), use_bin_type=True)
+
+
+def decode(payload: bytes) -> Any:
+    try:
+        data = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except (msgpack.UnpackException, ValueError) as error:
+        raise MessageError(f"not msgpack: {error}") from None
+    return from_wire(data)
+
+
+def packet_arrays(packet: Packet) -> dict[str, np.ndarray]:
+    """A packet's readings as arrays: robot_z (k, m_r), target_z (l, m_t)."""
+    return {"robot_z": _array(packet.robot_z), "target_z": _array(packet.target_z)}
