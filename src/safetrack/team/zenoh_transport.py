@@ -1,9 +1,12 @@
 """The Zenoh transport: every robot node a Zenoh peer session in its own process.
 
-The world's session listens on ``tcp/127.0.0.1:PORT`` (a free port); each robot process
-is started with the ``spawn`` method (a process forked from one holding a session hangs
-in ``zenoh.open``) and connects to it; multicast and gossip scouting are off, so nothing
-leaves the loopback interface. Keys, under ``safetrack/<run-id>/``:
+The world's session is a router listening on ``tcp/127.0.0.1:PORT`` (a free port), as
+ROS 2's rmw_zenoh has one; each robot process, a peer, is started with the ``spawn``
+method (a process forked from one holding a session hangs in ``zenoh.open``), connects to
+it and listens on an ephemeral loopback port. Multicast scouting is off; gossip through
+the router tells the peers of each other, and they link directly (peers do not forward
+for each other), so every robot sees every other robot's liveliness token. Nothing leaves
+the loopback interface. Keys, under ``safetrack/<run-id>/``:
 
 - ``robot/<i>/event``: the world's events to robot i; ``robot/<i>/reply``: its answers.
   Each payload is an 8-byte big-endian sequence number (0 for a message nobody asked for)
@@ -41,14 +44,17 @@ class TransportError(SafetrackError):
     """The robot processes could not be brought up or reached."""
 
 
-def session_config(listen: list[str] = (), connect: list[str] = ()):
-    """A peer session on explicit endpoints, with multicast and gossip scouting off."""
+def session_config(
+    listen: list[str] = (), connect: list[str] = (), mode: str = "peer", gossip: bool = False
+):
+    """A session on explicit endpoints, with multicast scouting off (and gossip unless
+    asked for: it only tells peers of endpoints they already could reach)."""
     import zenoh
 
     config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
+    config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", json.dumps(gossip))
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     return config
@@ -96,7 +102,11 @@ class ZenohTransport:
         import zenoh
 
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.session = zenoh.open(session_config(listen=[self.endpoint]))
+        # A router, as ROS 2's rmw_zenoh has: it tells the robots (peers) of each other by
+        # gossip, and they connect directly (peers do not forward for each other).
+        self.session = zenoh.open(
+            session_config(listen=[self.endpoint], mode="router", gossip=True)
+        )
         self._keep = [
             self.session.declare_subscriber(f"{self.prefix}/robot/*/reply", self._on_reply),
             self.session.liveliness().declare_subscriber(
@@ -244,7 +254,10 @@ def _serve(endpoint: str, prefix: str, robot: int) -> None:
     from safetrack.team.node import RobotNode
 
     inbox: queue.Queue = queue.Queue()
-    session = zenoh.open(session_config(connect=[endpoint]))
+    # Listening on an ephemeral loopback port, for the other robots' direct links.
+    session = zenoh.open(
+        session_config(listen=["tcp/127.0.0.1:0"], connect=[endpoint], gossip=True)
+    )
     try:
         keep = [
             session.declare_subscriber(
