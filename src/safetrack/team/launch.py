@@ -54,9 +54,12 @@ NETWORK_COLUMNS = (
 _SEVERITY = {s.value: k for k, s in enumerate(QPStatus)}
 
 
-def run_team(scenario: Scenario, progress: Callable[[int], None] | None = None) -> RunResult:
+def run_team(
+    scenario: Scenario, progress: Callable[[int], None] | None = None, transport=None
+) -> RunResult:
     """Team mode on ``scenario`` (its ``team``, ``network`` and ``failures`` blocks);
-    ``progress(t)`` is called after each step."""
+    ``progress(t)`` is called after each step. ``transport`` replaces the one
+    ``team.transport`` names (tests record what a node was sent with it)."""
     rng = np.random.default_rng(scenario.seed)
     model = SystemModel.from_config(scenario.model, scenario.dt)
     world = World(scenario, model, rng)
@@ -72,7 +75,8 @@ def run_team(scenario: Scenario, progress: Callable[[int], None] | None = None) 
     faults: list[dict] = []
     comm_range = scenario.safety.comm_range
 
-    transport = make_transport(scenario.team.transport, scenario.team.step_timeout)
+    if transport is None:
+        transport = make_transport(scenario.team.transport, scenario.team.step_timeout)
     with transport:
         transport.start(briefings)
         reports = {i: _prior_report(prior, i) for i in range(n)}

@@ -64,6 +64,7 @@ class RobotNode:
         # Its own filter's inputs for every member: the prediction of a robot whose
         # packet did not arrive uses this guess instead of the input it applied.
         self.u_team = np.zeros((len(self.members), 2))
+        self.pending_lost: set[int] = set()
         self.step = 0
         self._new_step(0)
         self._configure()
@@ -85,7 +86,9 @@ class RobotNode:
             self.unsent.append(own)
             return [Ack(self.robot, f"sensed {event.step}")]
         if isinstance(event, Lost):
-            self._lose(event.robot)
+            # Membership changes take effect at the next step: a death noticed mid-step
+            # must not change the team under a decision in progress.
+            self.pending_lost.add(event.robot)
             return [Ack(self.robot, f"lost {event.robot}")]
         if isinstance(event, Stop):
             return []
@@ -140,6 +143,9 @@ class RobotNode:
     # -- sub-rounds -----------------------------------------------------------------------
     def _round(self, event: Round) -> Broadcast:
         if event.phase == "plan" and event.round == 1:
+            for robot in sorted(self.pending_lost):
+                self._lose(robot)
+            self.pending_lost.clear()
             self._new_step(event.step)
             if self.scenario.team.planning == "replicated":
                 self._plan_replicated()

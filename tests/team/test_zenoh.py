@@ -1,0 +1,99 @@
+"""Team mode over real Zenoh sessions, one spawned process per robot: the memory
+transport's numbers, kills noticed through liveliness, and every child and port cleaned up
+(also on Ctrl-C)."""
+
+import multiprocessing
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from safetrack.config import Scenario, load_scenario
+from safetrack.sim.metrics import TIMING_COLUMNS
+from safetrack.team.launch import run_team
+from safetrack.team.zenoh_transport import ZenohTransport
+
+pytest.importorskip("zenoh")
+
+
+def port_is_free(endpoint):
+    host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
+    with socket.socket() as probe:
+        # Closed connections linger in TIME_WAIT; only a listener makes bind + listen fail.
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        probe.bind((host, int(port)))
+        probe.listen()
+    return True
+
+
+def numeric(rows):
+    return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in rows]
+
+
+def test_zenoh_gives_the_memory_numbers_with_loss_and_a_kill():
+    data = load_scenario("paper-n5m5", steps=10, loss=0.1).model_dump(mode="json")
+    scenario = Scenario.model_validate({**data, "failures": [{"robot": 2, "step": 5}]})
+    memory = run_team(scenario)
+    transport = ZenohTransport(step_timeout=2.0)
+    zenoh_run = run_team(scenario, transport=transport)
+    assert numeric(zenoh_run.metrics) == numeric(memory.metrics)
+    np.testing.assert_array_equal(zenoh_run.true_robots, memory.true_robots)
+    (fault,) = zenoh_run.team["faults"]
+    assert fault["robot"] == 2 and fault["step"] == 5 and fault["noticed_s"] < 1.5
+    assert [row["live_robots"] for row in zenoh_run.network] == [5] * 5 + [4] * 6
+    assert sum(row["messages_dropped"] for row in zenoh_run.network) > 0
+    assert all(row["timeouts"] == 0 for row in zenoh_run.network)
+    # Every robot process has exited and the world's port is free again.
+    assert not transport.processes and port_is_free(transport.endpoint)
+    assert not [p for p in multiprocessing.active_children() if p.name.startswith("safetrack")]
+
+
+def test_a_robot_killed_from_outside_is_noticed_and_the_run_goes_on():
+    scenario = load_scenario("paper-n4m5", steps=6)
+    transport = ZenohTransport(step_timeout=2.0)
+
+    def kill_robot_1(t):
+        if t == 2:
+            os.kill(transport.processes[1].pid, signal.SIGKILL)
+
+    result = run_team(scenario, progress=kill_robot_1, transport=transport)
+    assert result.team["faults"][0]["robot"] == 1 and result.team["faults"][0]["kind"] == "died"
+    assert [row["live_robots"] for row in result.network][-1] == 3
+    assert all(row["lambda2_true"] > 0 for row in result.metrics)
+
+
+def test_ctrl_c_stops_world_and_robots(tmp_path):
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "safetrack.cli", "team", "paper-n5m5", "--transport", "zenoh"]
+    process = subprocess.Popen(
+        [*command, "--steps", "500", "--out", str(out), "--quiet"],
+        start_new_session=True,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    group = os.getpgid(process.pid)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:  # wait until the five robot processes run
+        children = subprocess.run(["pgrep", "-g", str(group)], capture_output=True, text=True)
+        if len(children.stdout.split()) >= 6:
+            break
+        time.sleep(0.2)
+    time.sleep(3.0)  # well inside the run
+    os.killpg(group, signal.SIGINT)  # what a terminal's Ctrl-C does
+    assert process.wait(timeout=30) == 130
+    assert "interrupted" in process.stderr.read()
+    # Nothing of the run's process group outlives it (multiprocessing's resource
+    # tracker may take a moment to see its parent gone).
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        left = subprocess.run(["pgrep", "-a", "-g", str(group)], capture_output=True, text=True)
+        if not left.stdout.strip():
+            break
+        time.sleep(0.1)
+    assert left.stdout.strip() == ""
+    assert not (out / "summary.json").exists()
