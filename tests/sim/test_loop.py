@@ -11,7 +11,8 @@ from safetrack.sim.world import TargetTrajectories
 PAPER = ["paper-n4m5", "paper-n5m5", "paper-n6m5"]
 
 
-@pytest.mark.parametrize("name", list(builtin_scenarios()))
+# Team scenarios kill robots at fixed steps; tests/team runs them whole.
+@pytest.mark.parametrize("name", [n for n in builtin_scenarios() if not n.startswith("team-")])
 def test_every_builtin_scenario_runs_briefly(name):
     scenario = load_scenario(name, steps=3 if name != "single-step" else None)
     result = run_scenario(scenario)

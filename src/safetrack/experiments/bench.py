@@ -284,9 +284,13 @@ def bench_safety(episodes: int = 200, steps: int = 30) -> list[dict]:
 
 
 def format_rows(rows: list[dict]) -> str:
+    from safetrack.experiments.bench_team import format_team_row
+
     lines = []
     for row in rows:
-        if row["section"] == "greedy":
+        if row["section"].startswith("team"):
+            lines.append(format_team_row(row))
+        elif row["section"] == "greedy":
             b = row["batched"]
             line = (
                 f"greedy N=M={row['N']:<4} C={row['candidates']:<3} "
@@ -382,7 +386,19 @@ SECTIONS = {
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5"), "quadrotor"
     ),
     "safety": lambda quick: bench_safety(10 if quick else 200, 10 if quick else 30),
+    "team": lambda quick: _team().bench_team((4,) if quick else (4, 6, 10), 4 if quick else 10),
+    "team-loss": lambda quick: _team().bench_team_loss(
+        ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5"),
+        (0.3,) if quick else (0.1, 0.3),
+        12 if quick else 50,
+    ),
 }
+
+
+def _team():
+    from safetrack.experiments import bench_team
+
+    return bench_team
 
 
 def run_bench(sections: list[str], quick: bool = False, out: str | Path | None = None) -> str:

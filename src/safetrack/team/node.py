@@ -94,6 +94,13 @@ class RobotNode:
             return []
         raise TypeError(f"robot node: unexpected event {type(event).__name__}")
 
+    def warm_up(self) -> None:
+        """Plan and filter once on the prior and forget it: a fresh process then pays for
+        loading compiled kernels and solvers before the clock starts, not in step 1. No
+        state changes (a throwaway Generator: the node's own stream is untouched)."""
+        plan = self.planner.plan(self._problem(), np.random.default_rng(0))
+        self.safety.filter(self.belief.robot_mean, self.belief.robot_cov, plan.controls)
+
     # -- configuration for the current team ---------------------------------------------
     def _configure(self) -> None:
         s = self.scenario

@@ -134,11 +134,11 @@ class ZenohTransport:
             if failed or time.monotonic() > deadline:
                 raise TransportError(f"robot processes did not come up: {failed or 'timeout'}")
             time.sleep(0.01)
-        # A briefing is answered by an Ack; resend until it is (a subscriber's declaration
-        # can trail the token by a moment).
+        # A briefing is answered by an Ack once the node is built and warm; resend until it
+        # is (a subscriber's declaration can trail the token by a moment).
         missing = dict(briefings)
         while missing:
-            answers = self._send(missing, timeout=0.5)
+            answers = self._send(missing, timeout=5.0)
             missing = {r: b for r, b in missing.items() if answers.get(r) is None}
             if time.monotonic() > deadline:
                 raise TransportError(f"robots {sorted(missing)} did not take their briefing")
@@ -292,7 +292,9 @@ def _serve(endpoint: str, prefix: str, robot: int) -> None:
             if isinstance(event, Stop):
                 return
             if isinstance(event, Briefing):
-                node = node or RobotNode(event)
+                if node is None:
+                    node = RobotNode(event)
+                    node.warm_up()
                 publisher.put(frame(seq, Ack(robot, "briefed")))
                 continue
             for answer in node.handle(event):

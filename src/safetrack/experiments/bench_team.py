@@ -1,0 +1,138 @@
+"""Team-mode sections of `safetrack bench` (DESIGN 7): speed and bytes per step over both
+transports, and what message loss and a robot's death cost against the centralized run."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safetrack.config import Scenario, load_scenario
+
+
+def team_scenario(n: int, steps: int) -> Scenario:
+    """The paper's setting (5 targets) with n robots: the built-in paper-n4m5 / paper-n6m5,
+    else paper-n6m5 with the robots on a grid 3.5 m apart (connected at r_c = 10)."""
+    if n in (4, 5, 6):
+        return load_scenario(f"paper-n{n}m5", steps=steps)
+    data = load_scenario("paper-n6m5", steps=steps).model_dump(mode="json")
+    data["name"] = f"team-n{n}m5"
+    data["robots"]["initial"] = {"layout": "grid", "count": n, "spacing": 3.5}
+    return Scenario.model_validate(data)
+
+
+def _median(rows: list[dict], key: str) -> float:
+    return float(np.median([row[key] for row in rows]))
+
+
+def bench_team(sizes=(4, 6, 10), steps: int = 10, transports=("memory", "zenoh")) -> list[dict]:
+    """Per size and transport: the median wall time of a step (steps 2.., the first pays
+    for the robots' first calls), its parts (the slowest robot's plan, safety filter and
+    estimate), the bytes the radio delivered and the bytes between world and robots."""
+    from safetrack.team.launch import run_team
+
+    rows = []
+    for n in sizes:
+        for transport in transports:
+            scenario = team_scenario(n, steps)
+            scenario = scenario.model_copy(
+                update={"team": scenario.team.model_copy(update={"transport": transport})}
+            )
+            result = run_team(scenario)
+            network, metrics = result.network[2:], result.metrics[2:]
+            rows.append(
+                {
+                    "section": "team",
+                    "N": n,
+                    "transport": transport,
+                    "steps": steps,
+                    "step_ms": _median(network, "step_wall_ms"),
+                    "plan_ms": _median(metrics, "plan_ms"),
+                    "safety_ms": _median(metrics, "safety_ms"),
+                    "estimate_ms": _median(metrics, "estimate_ms"),
+                    "radio_bytes": _median(network, "bytes_delivered"),
+                    "transport_bytes": _median(network, "transport_bytes"),
+                    "sub_rounds": _median(network, "sub_rounds"),
+                }
+            )
+    return rows
+
+
+def bench_team_loss(
+    names=("paper-n4m5", "paper-n5m5", "paper-n6m5"), losses=(0.1, 0.3), steps: int = 50
+) -> list[dict]:
+    """Message loss on the paper settings (memory transport, flood, replicated greedy)
+    against the centralized run of the same seed, and the built-in team-n6m5-relay."""
+    from safetrack.sim.loop import run_scenario
+    from safetrack.team.launch import run_team
+
+    rows = []
+    for name in names:
+        central = run_scenario(load_scenario(name, steps=steps))
+        central_err = max(m["sq_err_targets"] for m in central.metrics[10:])
+        for loss in losses:
+            result = run_team(load_scenario(name, steps=steps, loss=loss))
+            rows.append(_loss_row(name, loss, result, central_err))
+    relay = run_team(load_scenario("team-n6m5-relay"))  # its own 50 steps: it dies at 25
+    death = relay.team["faults"][0]["step"]
+    after = relay.metrics[death:]
+    d_min = relay.scenario.safety.d_min
+    row = _loss_row("team-n6m5-relay", relay.scenario.network.loss, relay, float("nan"))
+    row.update(
+        section="team_relay",
+        death_step=death,
+        disconnected_after=sum(m["lambda2_true"] <= 0 for m in after),
+        min_dist_after=min(m["min_dist_true"] for m in after),
+        below_d_min_minus_half=sum(m["min_dist_true"] < d_min - 0.5 for m in relay.metrics[1:]),
+        sq_err_targets_after=float(np.mean([m["sq_err_targets"] for m in after])),
+        sq_err_targets_before=float(
+            np.mean([m["sq_err_targets"] for m in relay.metrics[10:death]])
+        ),
+    )
+    rows.append(row)
+    return rows
+
+
+def _loss_row(name, loss, result, central_err) -> dict:
+    metrics, network = result.metrics[1:], result.network[1:]
+    return {
+        "section": "team_loss",
+        "scenario": name,
+        "loss": loss,
+        "min_lambda2_true": min(m["lambda2_true"] for m in metrics),
+        "min_dist_true": min(m["min_dist_true"] for m in metrics),
+        "max_sq_err_targets_after_10": max(m["sq_err_targets"] for m in result.metrics[10:]),
+        "central_max_sq_err_targets_after_10": central_err,
+        "max_spread_robots": max(r["belief_spread_robots"] for r in network),
+        "max_spread_targets": max(r["belief_spread_targets"] for r in network),
+        "median_spread_targets": _median(network, "belief_spread_targets"),
+        "dropped": int(sum(r["messages_dropped"] for r in network)),
+        "delivered": int(sum(r["messages_delivered"] for r in network)),
+    }
+
+
+def format_team_row(row: dict) -> str:
+    if row["section"] == "team":
+        return (
+            f"team N={row['N']:<3} {row['transport']:6s} step {row['step_ms']:7.1f} ms "
+            f"(slowest robot: plan {row['plan_ms']:.1f}, safety {row['safety_ms']:.1f}, "
+            f"estimate {row['estimate_ms']:.1f} ms; {row['sub_rounds']:.0f} sub-rounds); radio "
+            f"{row['radio_bytes'] / 1e3:.1f} kB, world<->robots {row['transport_bytes'] / 1e3:.1f} "
+            "kB per step"
+        )
+    line = (
+        f"team {row['scenario']:15s} loss {row['loss']:.1f}: min true lambda2 "
+        f"{row['min_lambda2_true']:.4f}, min true distance {row['min_dist_true']:.2f} m, max "
+        f"target sq. error after step 10 {row['max_sq_err_targets_after_10']:.2f} m^2 "
+        f"(centralized {row['central_max_sq_err_targets_after_10']:.2f}); belief spread max "
+        f"robots {row['max_spread_robots']:.2f} m, targets {row['max_spread_targets']:.2f} m "
+        f"(median {row['median_spread_targets']:.2f}); dropped {row['dropped']} of "
+        f"{row['dropped'] + row['delivered']}"
+    )
+    if row["section"] == "team_relay":
+        line += (
+            f"\n    robot lost at step {row['death_step']}: survivors' true graph disconnected "
+            f"in {row['disconnected_after']} steps after it, min true distance after it "
+            f"{row['min_dist_after']:.2f} m, steps below d_min - 0.5 m: "
+            f"{row['below_d_min_minus_half']}; target sq. error mean before "
+            f"{row['sq_err_targets_before']:.2f}, after {row['sq_err_targets_after']:.2f} m^2"
+        )
+    return line
