@@ -97,3 +97,22 @@ def test_ctrl_c_stops_world_and_robots(tmp_path):
         time.sleep(0.1)
     assert left.stdout.strip() == ""
     assert not (out / "summary.json").exists()
+
+
+def test_a_robot_too_slow_for_the_step_timeout_gets_zero_input(tmp_path):
+    from safetrack.cli import main
+
+    path = tmp_path / "slow.yaml"
+    path.write_text(
+        "name: slow\nsteps: 3\nrobots: {initial: {layout: circle, count: 3, radius: 3.0}}\n"
+        "targets: {initial: [[1.0, 1.0]]}\nteam: {transport: zenoh, step_timeout: 0.0005}\n"
+    )
+    out = tmp_path / "out"
+    assert main(["team", str(path), "--out", str(out), "--no-animation", "--quiet"]) == 0
+    network = (out / "network.csv").read_text().splitlines()[2:]
+    # A robot's plan and filter take milliseconds: no Action is in time, each is counted.
+    assert all(int(line.split(",")[10]) >= 3 for line in network)
+    data = np.load(out / "trajectory.npz")
+    summary = (out / "summary.json").read_text()
+    assert '"timeout"' in summary  # no robot's action arrived in time: qp_status timeout
+    assert np.all(data["u"][np.isfinite(data["u"])] == 0.0)  # ... so none moved

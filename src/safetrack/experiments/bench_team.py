@@ -99,6 +99,8 @@ def _loss_row(name, loss, result, central_err) -> dict:
         "loss": loss,
         "min_lambda2_true": min(m["lambda2_true"] for m in metrics),
         "min_dist_true": min(m["min_dist_true"] for m in metrics),
+        # Step 1 is planned on the bare prior, as in the centralized run (DESIGN 1).
+        "min_dist_true_from_2": min(m["min_dist_true"] for m in metrics[1:]),
         "max_sq_err_targets_after_10": max(m["sq_err_targets"] for m in result.metrics[10:]),
         "central_max_sq_err_targets_after_10": central_err,
         "max_spread_robots": max(r["belief_spread_robots"] for r in network),
@@ -120,7 +122,8 @@ def format_team_row(row: dict) -> str:
         )
     line = (
         f"team {row['scenario']:15s} loss {row['loss']:.1f}: min true lambda2 "
-        f"{row['min_lambda2_true']:.4f}, min true distance {row['min_dist_true']:.2f} m, max "
+        f"{row['min_lambda2_true']:.4f}, min true distance {row['min_dist_true']:.2f} m "
+        f"(from step 2: {row['min_dist_true_from_2']:.2f} m), max "
         f"target sq. error after step 10 {row['max_sq_err_targets_after_10']:.2f} m^2 "
         f"(centralized {row['central_max_sq_err_targets_after_10']:.2f}); belief spread max "
         f"robots {row['max_spread_robots']:.2f} m, targets {row['max_spread_targets']:.2f} m "
