@@ -22,7 +22,7 @@ from safetrack.models import SystemModel
 from safetrack.planning import PlanningProblem, get_planner
 from safetrack.planning.candidates import closed_loop_inputs
 from safetrack.safety.cbf import QPStatus, SafetyFilter
-from safetrack.sim.metrics import estimate_metrics, planned_metrics
+from safetrack.sim.metrics import estimate_metrics, planned_metrics, prior_row
 from safetrack.sim.world import World
 
 # Velocity prior of a constant-velocity target filter: mean 0, variance 1 (m/step)^2.
@@ -96,22 +96,7 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
     comm_range = scenario.safety.comm_range
 
     history = _History()
-    row0 = {
-        "step": 0,
-        **estimate_metrics(belief, world.robot_positions, world.target_positions, comm_range),
-    }
-    row0.update(
-        lambda2_planned=row0["lambda2_est"],
-        min_dist_planned=row0["min_dist_est"],
-        plan_ms=0.0,
-        safety_ms=0.0,
-        estimate_ms=0.0,
-        qp_status="",
-        qp_mode="",
-        qp_scale=1.0,
-        qp_slack=0.0,
-        qp_active="",
-    )
+    row0 = prior_row(belief, world.robot_positions, world.target_positions, comm_range)
     history.record(world, belief, row0)
 
     for t in range(1, scenario.steps + 1):
@@ -149,23 +134,24 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
     return history.result(scenario, extras)
 
 
+# The arrays of a RunResult, in trajectory.npz's order.
+RUN_ARRAYS = (
+    "true_robots",
+    "est_robots",
+    "robot_cov",
+    "true_targets",
+    "est_targets",
+    "target_cov",
+    "u_des",
+    "u",
+)
+
+
 class _History:
     """Accumulates the per-step arrays of a run."""
 
     def __init__(self):
-        self.lists: dict[str, list] = {
-            k: []
-            for k in (
-                "true_robots",
-                "est_robots",
-                "robot_cov",
-                "true_targets",
-                "est_targets",
-                "target_cov",
-                "u_des",
-                "u",
-            )
-        }
+        self.lists: dict[str, list] = {k: [] for k in RUN_ARRAYS}
         self.metrics: list[dict] = []
 
     def record(self, world, belief, row, u_des=None, u=None):

@@ -65,3 +65,23 @@ def planned_metrics(planned: np.ndarray, comm_range: float) -> dict:
         "lambda2_planned": algebraic_connectivity(planned, comm_range),
         "min_dist_planned": min_distance(planned),
     }
+
+
+def prior_row(
+    belief: Belief, true_robots: np.ndarray, true_targets: np.ndarray, comm_range: float
+) -> dict:
+    """metrics.csv row 0: the prior, before any measurement; planned = estimated there."""
+    row = {"step": 0, **estimate_metrics(belief, true_robots, true_targets, comm_range)}
+    row.update(
+        lambda2_planned=row["lambda2_est"],
+        min_dist_planned=row["min_dist_est"],
+        plan_ms=0.0,
+        safety_ms=0.0,
+        estimate_ms=0.0,
+        qp_status="",
+        qp_mode="",
+        qp_scale=1.0,
+        qp_slack=0.0,
+        qp_active="",
+    )
+    return row

@@ -29,10 +29,10 @@ from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements
 from safetrack.safety.cbf import QPStatus
 from safetrack.safety.connectivity import algebraic_connectivity, min_distance
-from safetrack.sim.loop import RunResult, initial_belief
-from safetrack.sim.metrics import estimate_metrics, planned_metrics
+from safetrack.sim.loop import RUN_ARRAYS, RunResult, initial_belief
+from safetrack.sim.metrics import estimate_metrics, planned_metrics, prior_row
 from safetrack.sim.world import World
-from safetrack.team.messages import Briefing, EndPhase, Packet, Round, Sensed
+from safetrack.team.messages import Briefing, EndPhase, Packet, Report, Round, Sensed
 from safetrack.team.radio import Radio, RadioCounts
 from safetrack.team.transport import make_transport
 
@@ -50,6 +50,8 @@ NETWORK_COLUMNS = (
     "timeouts",
     "transport_bytes",
 )
+# trajectory.npz's additions in team mode (see _TeamHistory).
+TEAM_ARRAYS = ("alive", "beliefs_robots", "beliefs_targets")
 # The worst status of the robots' filters is the step's (solved < relaxed < fallback).
 _SEVERITY = {s.value: k for k, s in enumerate(QPStatus)}
 
@@ -71,7 +73,7 @@ def run_team(
     for failure in scenario.failures:
         failing.setdefault(failure.step, []).append(failure.robot)
     briefings = {i: _briefing(scenario, prior, i) for i in range(n)}
-    history = _TeamHistory(n, m, scenario)
+    history = _TeamHistory(n, m)
     faults: list[dict] = []
     comm_range = scenario.safety.comm_range
 
@@ -80,22 +82,7 @@ def run_team(
     with transport:
         transport.start(briefings)
         reports = {i: _prior_report(prior, i) for i in range(n)}
-        row = {
-            "step": 0,
-            **estimate_metrics(prior, world.robot_positions, world.target_positions, comm_range),
-        }
-        row.update(
-            lambda2_planned=row["lambda2_est"],
-            min_dist_planned=row["min_dist_est"],
-            plan_ms=0.0,
-            safety_ms=0.0,
-            estimate_ms=0.0,
-            qp_status="",
-            qp_mode="",
-            qp_scale=1.0,
-            qp_slack=0.0,
-            qp_active="",
-        )
+        row = prior_row(prior, world.robot_positions, world.target_positions, comm_range)
         history.record(
             world, alive, reports, row, _network_row(0, alive, 0, RadioCounts(), reports, 0.0, 0, 0)
         )
@@ -198,9 +185,7 @@ def _briefing(scenario: Scenario, prior: Belief, robot: int) -> Briefing:
     )
 
 
-def _prior_report(prior: Belief, robot: int):
-    from safetrack.team.messages import Report
-
+def _prior_report(prior: Belief, robot: int) -> Report:
     return Report(
         robot,
         0,
@@ -330,24 +315,9 @@ class _TeamHistory:
     ``beliefs_robots`` (T+1, N, N, 2) / ``beliefs_targets`` (T+1, N, M, 2) hold every
     robot's own estimates."""
 
-    def __init__(self, n: int, m: int, scenario: Scenario):
+    def __init__(self, n: int, m: int):
         self.n, self.m = n, m
-        self.lists: dict[str, list] = {
-            k: []
-            for k in (
-                "true_robots",
-                "est_robots",
-                "robot_cov",
-                "true_targets",
-                "est_targets",
-                "target_cov",
-                "u_des",
-                "u",
-                "alive",
-                "beliefs_robots",
-                "beliefs_targets",
-            )
-        }
+        self.lists: dict[str, list] = {k: [] for k in (*RUN_ARRAYS, *TEAM_ARRAYS)}
         self.metrics: list[dict] = []
         self.network: list[dict] = []
 
@@ -392,7 +362,7 @@ class _TeamHistory:
         arrays = {
             k: (np.stack(v) if v else np.zeros((0, self.n, 2))) for k, v in self.lists.items()
         }
-        team_arrays = {k: arrays.pop(k) for k in ("alive", "beliefs_robots", "beliefs_targets")}
+        team_arrays = {k: arrays.pop(k) for k in TEAM_ARRAYS}
         return RunResult(
             scenario=scenario,
             metrics=self.metrics,

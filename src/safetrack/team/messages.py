@@ -52,10 +52,6 @@ class MessageError(SafetrackError):
     """Bytes that are not a message of this version."""
 
 
-def _array(value: Any) -> np.ndarray:
-    return np.asarray(value, dtype=float)
-
-
 # -- between robots ----------------------------------------------------------------------
 
 
@@ -229,8 +225,3 @@ def decode(payload: bytes) -> Any:
     except (msgpack.UnpackException, ValueError) as error:
         raise MessageError(f"not msgpack: {error}") from None
     return from_wire(data)
-
-
-def packet_arrays(packet: Packet) -> dict[str, np.ndarray]:
-    """A packet's readings as arrays: robot_z (k, m_r), target_z (l, m_t)."""
-    return {"robot_z": _array(packet.robot_z), "target_z": _array(packet.target_z)}
