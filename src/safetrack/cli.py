@@ -152,6 +152,8 @@ def _compare(args: argparse.Namespace) -> int:
     from safetrack.viz.plots import plot_comparison
 
     sizes = parse_sizes(args.sizes)
+    if args.trials < 1:
+        raise InputError(f"--trials: must be at least 1, got {args.trials}")
     planners = [p for p in args.planners.split(",") if p]
     executor = make_executor(args.executor, args.workers, args.scheduler)
     out = Path(args.out)
@@ -180,8 +182,17 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """Argument errors as every other bad input: one line on stderr, exit status 2 (the
+    subcommands' parsers are of this class too)."""
+
+    def error(self, message: str):
+        print(f"{self.prog}: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        sys.exit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="safetrack",
         description="Multi-robot localization and target tracking with connectivity "
         "maintenance and collision avoidance.",
