@@ -16,6 +16,7 @@ through the codec, so what a node sees is exactly what it would see over the net
 
 from __future__ import annotations
 
+from safetrack.errors import InputError
 from safetrack.team.messages import Briefing, Lost, decode, encode
 from safetrack.team.node import RobotNode
 
@@ -62,6 +63,12 @@ class MemoryTransport:
 
 def make_transport(kind: str, step_timeout: float):
     if kind == "zenoh":
+        try:
+            import zenoh  # noqa: F401
+        except ImportError:
+            raise InputError(
+                "team.transport: zenoh needs the `team` extra (pip install 'safetrack[team]')"
+            ) from None
         from safetrack.team.zenoh_transport import ZenohTransport
 
         return ZenohTransport(step_timeout)

@@ -82,6 +82,8 @@ class ZenohTransport:
         self.prefix = f"safetrack/{run_id or uuid.uuid4().hex[:12]}"
         self.processes: dict[int, multiprocessing.Process] = {}
         self.session = None
+        self.publishers: dict = {}
+        self._keep: list = []  # subscribers and the world's token, alive with the session
         self.replies: queue.Queue = queue.Queue()
         self.unsolicited: list = []  # answers nobody asked for (Acks of a Lost)
         self.alive: set[int] = set()
@@ -145,7 +147,7 @@ class ZenohTransport:
 
     def close(self) -> None:
         for robot, process in self.processes.items():
-            if process.is_alive() and self.session is not None:
+            if process.is_alive() and robot in self.publishers:
                 with contextlib.suppress(Exception):
                     self.publishers[robot].put(frame(0, Stop("end of run")))
         deadline = time.monotonic() + STOP_TIMEOUT
