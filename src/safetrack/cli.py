@@ -182,6 +182,16 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulation_arguments(parser: argparse.ArgumentParser) -> None:
+    """What `run` and `team` share: the scenario, its output folder and overrides."""
+    parser.add_argument("scenario", metavar="SCENARIO", help="a YAML file or a built-in name")
+    parser.add_argument("--out", metavar="DIR", help="output folder (default results/<name>/)")
+    parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument("--steps", type=int, help="override the number of steps")
+    parser.add_argument("--no-animation", action="store_true", help="skip animation.gif")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
+
+
 class _Parser(argparse.ArgumentParser):
     """Argument errors as every other bad input: one line on stderr, exit status 2 (the
     subcommands' parsers are of this class too)."""
@@ -221,14 +231,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the closed loop (planner -> safety filter -> world -> EKF) and write "
         "metrics.csv, trajectory.npz, summary.json, figures/ and animation.gif.",
     )
-    run.add_argument("scenario", metavar="SCENARIO", help="a YAML file or a built-in name")
-    run.add_argument("--out", metavar="DIR", help="output folder (default results/<name>/)")
-    run.add_argument("--seed", type=int, help="override the scenario's seed")
-    run.add_argument("--steps", type=int, help="override the number of steps")
+    _simulation_arguments(run)
     run.add_argument("--planner", help="override planner.kind")
     run.add_argument("--backend", help="override the backend (kinematic, quadrotor)")
-    run.add_argument("--no-animation", action="store_true", help="skip animation.gif")
-    run.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
     run.set_defaults(handler=_run)
 
     team = commands.add_parser(
@@ -238,14 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
         "what the emulated radio delivers): writes what `run` writes plus network.csv and "
         "figures/network.png. Scenario blocks team:, network:, failures:.",
     )
-    team.add_argument("scenario", metavar="SCENARIO", help="a YAML file or a built-in name")
+    _simulation_arguments(team)
     team.add_argument("--transport", choices=["memory", "zenoh"], help="override team.transport")
-    team.add_argument("--out", metavar="DIR", help="output folder (default results/<name>/)")
-    team.add_argument("--seed", type=int, help="override the scenario's seed")
-    team.add_argument("--steps", type=int, help="override the number of steps")
     team.add_argument("--loss", type=float, help="override network.loss, in [0, 1)")
-    team.add_argument("--no-animation", action="store_true", help="skip animation.gif")
-    team.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
     team.set_defaults(handler=_team)
 
     comp = commands.add_parser(
