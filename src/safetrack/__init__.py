@@ -15,8 +15,7 @@ try:
 except PackageNotFoundError:  # running from a source tree that was not installed
     __version__ = "0.0.0"
 
-from safetrack.config import load_problem  # noqa: E402
 from safetrack.estimation.belief import Belief  # noqa: E402
-from safetrack.planning import PlanningProblem, PlanResult, get_planner  # noqa: E402
+from safetrack.planning import PlanningProblem, PlanResult, get_planner, load_problem  # noqa: E402
 
 __all__ = ["Belief", "PlanResult", "PlanningProblem", "get_planner", "load_problem", "__version__"]

@@ -18,8 +18,7 @@ from safetrack.errors import InputError
 
 
 def _plan(args: argparse.Namespace) -> int:
-    from safetrack.config import load_problem
-    from safetrack.planning import get_planner
+    from safetrack.planning import get_planner, load_problem
 
     problem = load_problem(args.problem)
     if args.planner is not None:

@@ -14,9 +14,19 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from safetrack.errors import InputError
+from safetrack.registry import PLANNERS
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
@@ -101,10 +111,8 @@ class PlannerConfig(Strict):
     @field_validator("kind")
     @classmethod
     def _known_planner(cls, kind: str) -> str:
-        from safetrack.planning import planner_names
-
-        if kind not in planner_names():
-            raise ValueError(f"unknown planner {kind!r}; known: {', '.join(planner_names())}")
+        if kind not in PLANNERS:
+            raise ValueError(f"unknown planner {kind!r}; known: {', '.join(PLANNERS)}")
         return kind
 
 
@@ -148,7 +156,49 @@ class LayoutConfig(Strict):
         return point
 
 
-Positions = list[list[float]] | LayoutConfig
+def _shape_of(value: Any) -> str | None:
+    """The member of a union field that a value's shape asks for: a number, a list or a
+    mapping (None: none of them, reported with the field's own message)."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int | float):
+        return "number"
+    if isinstance(value, list):
+        return "list"
+    if isinstance(value, dict | BaseModel):
+        return "mapping"
+    return None
+
+
+def _union(message: str, **members: Any) -> Any:
+    """A union field validated as the member its value's shape names (see _shape_of), so
+    that an error reads in that member's terms, or ``message`` for any other value;
+    without this pydantic reports every member's failure under its type's name."""
+    tagged = [Annotated[member, Tag(shape)] for shape, member in members.items()]
+    union = tagged[0]
+    for member in tagged[1:]:
+        union = union | member
+    return Annotated[
+        union,
+        Discriminator(_shape_of, custom_error_type="union_shape", custom_error_message=message),
+    ]
+
+
+# The union tags above appear in an error's location; messages leave them out.
+_UNION_TAGS = ("number", "list", "mapping")
+
+Positions = _union(
+    "must be a list of [x, y] positions, or a layout mapping "
+    "{layout: circle | line | grid | uniform, count: K, ...}",
+    list=list[list[float]],
+    mapping=LayoutConfig,
+)
+# A covariance: a scalar s (s I), a 2 x 2 block (repeated per body) or the full matrix.
+Covariance = _union(
+    "must be a positive number (s I), a 2 x 2 matrix or the full matrix",
+    number=PositiveFloat,
+    list=list[list[float]],
+)
 
 
 def position_count(spec: Positions) -> int:
@@ -181,7 +231,7 @@ def layout_positions(spec: Positions, rng: np.random.Generator | None = None) ->
 
 class RobotsConfig(Strict):
     initial: Positions  # true initial positions (N, 2) m, or a layout
-    initial_cov: PositiveFloat | list[list[float]] = 25.0  # scalar, 2 x 2 or 2N x 2N, m^2
+    initial_cov: Covariance = 25.0  # scalar, 2 x 2 or 2N x 2N, m^2
     u_max: PositiveFloat = 1.0  # m per step
 
 
@@ -199,7 +249,7 @@ class TargetsConfig(Strict):
     initial: Positions  # (M, 2) m
     # Scalar, 2 x 2 or (M*2) x (M*2) for the positions, m^2; a constant-velocity filter
     # starts its velocities at 0 with variance 1 (m/step)^2.
-    initial_cov: PositiveFloat | list[list[float]] = 1000.0
+    initial_cov: Covariance = 1000.0
     motion: TargetMotionConfig = TargetMotionConfig()
 
 
@@ -244,6 +294,56 @@ class FailureConfig(Strict):
     step: Annotated[int, Field(ge=1)]
 
 
+# ---------------------------------------------------------------------------------------
+# GPS-limited operation (DESIGN section 8)
+
+
+class GpsWindow(Strict):
+    """Steps ``from``..``to`` (inclusive) of the run for some robots; step 0 is the
+    measurement before the first move."""
+
+    model_config = ConfigDict(serialize_by_alias=True)
+
+    robots: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=1)]
+    from_: Annotated[int, Field(ge=0, alias="from")]
+    to: Annotated[int, Field(ge=0)]
+
+    @model_validator(mode="after")
+    def _ordered(self) -> GpsWindow:
+        if self.from_ > self.to:
+            raise ValueError(f"from ({self.from_}) is after to ({self.to})")
+        return self
+
+    def covers(self, step: int) -> bool:
+        return self.from_ <= step <= self.to
+
+
+class GpsFault(GpsWindow):
+    """Spoofed fixes: the true position plus ``bias``; the filter is not told."""
+
+    bias: list[float]  # m, [x, y]
+
+    @field_validator("bias")
+    @classmethod
+    def _point(cls, bias: list[float]) -> list[float]:
+        if len(bias) != 2:
+            raise ValueError("must be [x, y]")
+        return bias
+
+
+class GpsConfig(Strict):
+    """Outages (no fix), faults (a biased fix) and the filter's chi-square gate."""
+
+    outages: list[GpsWindow] = []
+    faults: list[GpsFault] = []
+    # Chi-square gate on each fix's normalised innovation (2 dof) at this probability;
+    # None accepts every fix.
+    gate: Annotated[float, Field(gt=0, lt=1)] | None = None
+    # After this many rejected fixes in a row a robot's next fix is accepted, its
+    # covariance inflated to make it consistent (a gate cannot lock a robot out).
+    reset_after: Annotated[int, Field(ge=1)] = 5
+
+
 class Scenario(Strict):
     name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")] = "scenario"
     seed: Annotated[int, Field(ge=0)] = 0
@@ -259,6 +359,10 @@ class Scenario(Strict):
     team: TeamConfig = TeamConfig()
     network: NetworkConfig = NetworkConfig()
     failures: list[FailureConfig] = []
+    gps: GpsConfig = GpsConfig()
+    # One measurement update at t = 0 before the first plan (DESIGN 1); false plans the
+    # first step on the bare prior, as the paper does (kept for ablations).
+    sense_before_moving: bool = True
 
 
 # ---------------------------------------------------------------------------------------
@@ -365,7 +469,8 @@ def describe_validation_error(error: ValidationError) -> str:
     """One line: the first error's field path and message (and how many more there are)."""
     errors = error.errors()
     first = errors[0]
-    where = ".".join(str(part) for part in first["loc"]) or "(top level)"
+    loc = [part for part in first["loc"] if part not in _UNION_TAGS]
+    where = ".".join(str(part) for part in loc) or "(top level)"
     message = first["msg"].removeprefix("Value error, ")
     if first["type"] == "extra_forbidden":
         message = "unknown key"
@@ -395,19 +500,6 @@ def read_json(path: str | Path) -> Any:
         return json.loads(text)
     except json.JSONDecodeError as error:
         raise InputError(f"{path}: not valid JSON (line {error.lineno}: {error.msg})") from None
-
-
-def load_problem(source: str | Path | dict) -> Any:
-    """A :class:`~safetrack.planning.PlanningProblem` from a problem file or its dict."""
-    from safetrack.planning import PlanningProblem
-
-    name = "problem" if isinstance(source, dict) else str(source)
-    data = source if isinstance(source, dict) else read_json(source)
-    problem_file = validate(ProblemFile, data, name)
-    try:
-        return PlanningProblem.from_file(problem_file)
-    except ValueError as error:
-        raise InputError(f"{name}: {error}") from None
 
 
 # ---------------------------------------------------------------------------------------
@@ -519,6 +611,7 @@ def check_scenario(scenario: Scenario, where: str) -> None:
     if any(i >= n for i in scenario.model.gps_denied):
         fail(f"model.gps_denied: indices must be below the {n} robots")
     check_team(scenario, n, fail)
+    check_gps(scenario, n, fail)
     if scenario.safety.enabled and robots is not None and n > 1:
         from safetrack.safety.connectivity import algebraic_connectivity, min_distance
 
@@ -555,3 +648,15 @@ def check_team(scenario: Scenario, n: int, fail) -> None:
             "team.planning: sequential is the distributed greedy (Algorithm 1) and needs "
             f"planner.kind greedy, not {scenario.planner.kind}"
         )
+
+
+def check_gps(scenario: Scenario, n: int, fail) -> None:
+    """GPS windows (DESIGN 8) name robots of the team and lie within the run's steps."""
+    for block, windows in (("outages", scenario.gps.outages), ("faults", scenario.gps.faults)):
+        for k, window in enumerate(windows):
+            where = f"gps.{block}.{k}"
+            for robot in window.robots:
+                if robot >= n:
+                    fail(f"{where}.robots: no robot {robot} (the team has {n}: 0..{n - 1})")
+            if window.to > scenario.steps:
+                fail(f"{where}.to: step {window.to} is beyond steps = {scenario.steps}")

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from problems import MODEL_VARIANTS, random_problem, random_spd
 
-from safetrack.config import ModelConfig, load_problem
+from safetrack.config import ModelConfig
 from safetrack.estimation.belief import Belief
 from safetrack.models import SystemModel
-from safetrack.planning import kernels
+from safetrack.planning import kernels, load_problem
 from safetrack.planning.objective import Objective
 from safetrack.planning.reference import ekf_objective
 

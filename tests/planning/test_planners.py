@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 from problems import MODEL_VARIANTS, random_problem
 
-from safetrack.config import load_problem
 from safetrack.errors import PlanningError
-from safetrack.planning import get_planner
+from safetrack.planning import get_planner, load_problem
 from safetrack.planning.greedy import GreedyPlanner
 
 GOLDEN = Path(__file__).parents[1] / "data" / "golden"

@@ -43,6 +43,8 @@ RECORDS = [
         [[[1.0, 0.0], [0.0, 1.0]]],
         3.0,
         4,
+        [True, False],
+        1,
     ),
     Briefing(0, [0, 1], {"name": "x", "steps": 3}, [[0.0, 0.0]], [[1.0]], [[0.0, 0.0]], [[[1.0]]]),
 ]
@@ -58,7 +60,7 @@ def test_wire_form_is_plain_and_versioned():
     assert data["kind"] == "Round" and data["v"] == messages.VERSION
     assert data["inbox"][0] == {
         "kind": "Choice",
-        "v": 1,
+        "v": 2,
         "origin": 1,
         "step": 7,
         "candidate": 3,

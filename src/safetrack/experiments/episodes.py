@@ -64,7 +64,7 @@ def episode_violations(result: RunResult) -> dict:
     )
     counts = dict.fromkeys(keys, 0)
     for t in range(1, len(result.metrics)):
-        positions, cov, u = result.est_robots[t - 1], result.robot_cov[t - 1], result.u[t - 1]
+        (positions, cov), u = result.planned_on(t), result.u[t - 1]
         m = margins(cov, cfg.margin_sigmas, cfg.margin_cap)
         counts["steps"] += 1
         if not np.all(np.isfinite(result.est_robots[t])):

@@ -1,34 +1,41 @@
 """Planners: belief -> desired inputs, every one behind :class:`Planner`.
 
 Adding a planner: write its module with a :class:`Planner` subclass and add one line to
-``_REGISTRY``.
+:data:`safetrack.registry.PLANNERS`.
 """
 
 from __future__ import annotations
 
-from safetrack.config import PlannerConfig
+from pathlib import Path
+
+from safetrack.config import PlannerConfig, ProblemFile, read_json, validate
+from safetrack.errors import InputError
 from safetrack.planning.base import Planner, PlanningProblem, PlanResult, PlanStatus
 from safetrack.planning.objective import Objective, ObjectiveValues
-
-# name -> "module:Class", imported on use so that optional dependencies stay optional.
-_REGISTRY: dict[str, str] = {
-    "greedy": "safetrack.planning.greedy:GreedyPlanner",
-    "random": "safetrack.planning.random:RandomPlanner",
-    "exhaustive": "safetrack.planning.exhaustive:ExhaustivePlanner",
-    "nlp": "safetrack.planning.nlp:UnboundedNLPPlanner",
-    "nlp-bounded": "safetrack.planning.nlp:BoundedNLPPlanner",
-}
+from safetrack.registry import PLANNERS
 
 
 def planner_names() -> list[str]:
-    return list(_REGISTRY)
+    return list(PLANNERS)
+
+
+def load_problem(source: str | Path | dict) -> PlanningProblem:
+    """A :class:`PlanningProblem` from a problem file (DESIGN 4) or its dict; InputError
+    with a one-line message naming the field on bad input."""
+    name = "problem" if isinstance(source, dict) else str(source)
+    data = source if isinstance(source, dict) else read_json(source)
+    problem_file = validate(ProblemFile, data, name)
+    try:
+        return PlanningProblem.from_file(problem_file)
+    except ValueError as error:
+        raise InputError(f"{name}: {error}") from None
 
 
 def get_planner(config: PlannerConfig, **options) -> Planner:
     """The planner ``config.kind``, configured by ``config``."""
     import importlib
 
-    module_name, class_name = _REGISTRY[config.kind].split(":")
+    module_name, class_name = PLANNERS[config.kind].split(":")
     return getattr(importlib.import_module(module_name), class_name)(config, **options)
 
 
@@ -40,5 +47,6 @@ __all__ = [
     "Planner",
     "PlanningProblem",
     "get_planner",
+    "load_problem",
     "planner_names",
 ]

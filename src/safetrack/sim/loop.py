@@ -16,8 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from safetrack.config import Scenario, covariance_from
-from safetrack.estimation import make_estimator
+from safetrack.estimation import filter_step, make_estimator, planning_model
 from safetrack.estimation.belief import Belief
+from safetrack.estimation.gps import GpsGate
 from safetrack.models import SystemModel
 from safetrack.planning import PlanningProblem, get_planner
 from safetrack.planning.candidates import closed_loop_inputs
@@ -35,7 +36,10 @@ class RunResult:
 
     true_robots (T+1, N, 2), est_robots (T+1, N, 2), robot_cov (T+1, 2N, 2N),
     true_targets (T+1, M, 2), est_targets (T+1, M, d), target_cov (T+1, M, d, d),
-    u_des (T, N, 2), u (T, N, 2); metrics: T+1 rows (row 0 is the prior).
+    u_des (T, N, 2), u (T, N, 2), gps_used (T+1, N) which robots' fixes reached the
+    filter (row 0: the measurement at t = 0); metrics: T+1 rows (row 0 is the prior).
+    posterior0: the belief after the measurement at t = 0, the one the first plan sees
+    (DESIGN 1; the prior itself when ``scenario.sense_before_moving`` is off).
     """
 
     scenario: Scenario
@@ -47,12 +51,22 @@ class RunResult:
     target_cov: np.ndarray
     u_des: np.ndarray
     u: np.ndarray
+    gps_used: np.ndarray
     metrics: list[dict]
     backend_metrics: dict = field(default_factory=dict)  # per-step extras of a backend
     # Team mode (safetrack.team): network.csv rows, and the faults, transport and extra
     # arrays (alive, every robot's own estimates) that summary.json and trajectory.npz add.
     network: list[dict] = field(default_factory=list)
     team: dict = field(default_factory=dict)
+    posterior0: Belief | None = None
+
+    def planned_on(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """The robot mean (N, 2) and covariance (2N, 2N) that step t's plan and safety
+        filter saw: the belief after step t - 1 (after the measurement at t = 0 for the
+        first step)."""
+        if t == 1 and self.posterior0 is not None:
+            return self.posterior0.robot_mean, self.posterior0.robot_cov
+        return self.est_robots[t - 1], self.robot_cov[t - 1]
 
     @property
     def fallbacks(self) -> int:
@@ -90,6 +104,7 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
     world = World(scenario, model, rng)
     belief = initial_belief(scenario, model, world, rng)
     ekf = make_estimator(model)
+    gate = GpsGate(scenario.gps, model.gps_var, belief.n_robots)
     planner = get_planner(scenario.planner)
     candidates = closed_loop_inputs(scenario.planner.candidates, scenario.robots.u_max)
     safety = SafetyFilter(scenario.safety, scenario.robots.u_max)
@@ -97,10 +112,17 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
 
     history = _History()
     row0 = prior_row(belief, world.robot_positions, world.target_positions, comm_range)
-    history.record(world, belief, row0)
+    prior, plan_model, used = belief, model, np.zeros(belief.n_robots, dtype=bool)
+    if scenario.sense_before_moving:  # DESIGN 1: measure once before the first plan
+        belief, screened = filter_step(ekf, gate, belief, world.measure(rng))
+        row0.update(screened.counts)
+        used = screened.used
+        plan_model = planning_model(model, used)
+    history.record(world, prior, row0, used)
+    posterior0 = belief
 
     for t in range(1, scenario.steps + 1):
-        problem = PlanningProblem(belief, model, scenario.planner, candidates, scenario.seed)
+        problem = PlanningProblem(belief, plan_model, scenario.planner, candidates, scenario.seed)
         plan = planner.plan(problem, rng)
         safe = safety.filter(belief.robot_mean, belief.robot_cov, plan.controls)
         planned = belief.robot_mean + safe.u
@@ -108,8 +130,9 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
         world.step(safe.u, rng)
         z = world.measure(rng)
         start = time.perf_counter()
-        belief = ekf.update(ekf.predict(belief, safe.u), z)
+        belief, screened = filter_step(ekf, gate, belief, z, safe.u)
         estimate_ms = 1e3 * (time.perf_counter() - start)
+        plan_model = planning_model(model, screened.used)
 
         row = {
             "step": t,
@@ -117,6 +140,7 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
         }
         row.update(planned_metrics(planned, comm_range))
         row.update(world.step_metrics())
+        row.update(screened.counts)
         row.update(
             plan_ms=plan.time_ms,
             safety_ms=safe.time_ms,
@@ -127,11 +151,11 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
             qp_slack=safe.slack_max,
             qp_active=";".join(safe.active),
         )
-        history.record(world, belief, row, plan.controls, safe.u)
+        history.record(world, belief, row, screened.used, plan.controls, safe.u)
         if progress is not None:
             progress(t)
     extras = getattr(world.robots, "metrics", lambda: {})()
-    return history.result(scenario, extras)
+    return history.result(scenario, extras, posterior0)
 
 
 # The arrays of a RunResult, in trajectory.npz's order.
@@ -144,6 +168,7 @@ RUN_ARRAYS = (
     "target_cov",
     "u_des",
     "u",
+    "gps_used",
 )
 
 
@@ -154,19 +179,26 @@ class _History:
         self.lists: dict[str, list] = {k: [] for k in RUN_ARRAYS}
         self.metrics: list[dict] = []
 
-    def record(self, world, belief, row, u_des=None, u=None):
+    def record(self, world, belief, row, gps_used, u_des=None, u=None):
         self.lists["true_robots"].append(world.robot_positions.copy())
         self.lists["true_targets"].append(world.target_positions.copy())
         self.lists["est_robots"].append(belief.robot_mean)
         self.lists["robot_cov"].append(belief.robot_cov)
         self.lists["est_targets"].append(belief.target_mean)
         self.lists["target_cov"].append(belief.target_cov)
+        self.lists["gps_used"].append(np.asarray(gps_used, dtype=bool))
         if u_des is not None:
             self.lists["u_des"].append(u_des)
             self.lists["u"].append(u)
         self.metrics.append(row)
 
-    def result(self, scenario, extras) -> RunResult:
+    def result(self, scenario, extras, posterior0) -> RunResult:
         n = self.lists["true_robots"][0].shape[0]
         arrays = {k: (np.stack(v) if v else np.zeros((0, n, 2))) for k, v in self.lists.items()}
-        return RunResult(scenario=scenario, metrics=self.metrics, backend_metrics=extras, **arrays)
+        return RunResult(
+            scenario=scenario,
+            metrics=self.metrics,
+            backend_metrics=extras,
+            posterior0=posterior0,
+            **arrays,
+        )

@@ -29,6 +29,8 @@ COLUMNS = (
     "qp_active",
     "nees_robots",
     "nees_targets",
+    "gps_fixes",
+    "gps_rejected",
 )
 
 # Columns that measure wall time and so differ between otherwise identical runs.
@@ -83,5 +85,9 @@ def prior_row(
         qp_scale=1.0,
         qp_slack=0.0,
         qp_active="",
+        # What the measurement at t = 0 (sense before moving) did with the fixes; the
+        # estimate columns stay the prior's.
+        gps_fixes=0,
+        gps_rejected=0,
     )
     return row

@@ -51,6 +51,12 @@ def summary(result: RunResult) -> dict:
             "targets": float(np.mean(col("nees_targets"))),
         },
         "qp": {status: statuses.count(status) for status in sorted(set(statuses))},
+        # GPS fixes that reached the filter and fixes the gate rejected, over the run
+        # (the measurement at t = 0 included).
+        "gps": {
+            "fixes": int(sum(col("gps_fixes", result.metrics))),
+            "rejected": int(sum(col("gps_rejected", result.metrics))),
+        },
         "backend": result.backend_metrics.get("summary", {}),
         **({"team": team_summary(result)} if result.network else {}),
     }
@@ -73,6 +79,19 @@ def team_summary(result: RunResult) -> dict:
             "targets": max((row["belief_spread_targets"] for row in rows), default=0.0),
         },
         "median_step_wall_ms": float(np.median([row["step_wall_ms"] for row in rows])),
+    }
+
+
+def _posterior0(result: RunResult) -> dict:
+    """The belief the first plan saw (after the measurement at t = 0), as arrays."""
+    b = result.posterior0
+    if b is None:
+        return {}
+    return {
+        "posterior0_robots": b.robot_mean,
+        "posterior0_robot_cov": b.robot_cov,
+        "posterior0_targets": b.target_mean,
+        "posterior0_target_cov": b.target_cov,
     }
 
 
@@ -105,6 +124,11 @@ def write_run(result: RunResult, out: str | Path, animation: bool = True) -> Pat
                 target_cov=result.target_cov,
                 u_des=result.u_des,
                 u=result.u,
+                gps_used=result.gps_used,
+                # Per robot squared position error (T+1, N), m^2: metrics.csv's
+                # sq_err_robots is its sum.
+                sq_err_per_robot=np.sum((result.est_robots - result.true_robots) ** 2, axis=-1),
+                **_posterior0(result),
                 **{k: v for k, v in result.backend_metrics.items() if k != "summary"},
                 **result.team.get("arrays", {}),
             )

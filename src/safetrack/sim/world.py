@@ -3,9 +3,11 @@ and the measurements drawn from the true states."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from safetrack.config import Scenario, TargetMotionConfig, layout_positions
+from safetrack.config import GpsConfig, Scenario, TargetMotionConfig, layout_positions
 from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements, draw_measurements
 
@@ -47,12 +49,31 @@ class TargetTrajectories:
         return position
 
 
+def gps_schedule(gps: GpsConfig, step: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Step ``step``'s GPS conditions (DESIGN 8): (N,) bool, which robots' receivers are
+    out, and (N, 2) m, the spoofing bias each fix carries."""
+    out = np.zeros(n, dtype=bool)
+    bias = np.zeros((n, 2))
+    for window in gps.outages:
+        if window.covers(step):
+            out[window.robots] = True
+    for fault in gps.faults:
+        if fault.covers(step):
+            bias[fault.robots] += fault.bias
+    return out, bias
+
+
 class World:
     """Truth for one run. Random draws, in this order each step: the robots' process noise
-    (inside the backend), the targets' motion noise, the measurements."""
+    (inside the backend), the targets' motion noise, the measurements.
+
+    ``step_index`` counts the steps taken (0 before the first): GPS outages and faults
+    (``scenario.gps``) apply to the measurements of the steps they name."""
 
     def __init__(self, scenario: Scenario, model: SystemModel, rng: np.random.Generator):
         self.model = model
+        self.gps = scenario.gps
+        self.step_index = 0
         robots = layout_positions(scenario.robots.initial, rng)
         targets = layout_positions(scenario.targets.initial, rng)
         self.robots = make_backend(scenario, robots, model)
@@ -73,13 +94,21 @@ class World:
     def step(self, u: np.ndarray, rng: np.random.Generator) -> None:
         self.robots.advance(u, rng)
         self.targets.advance(rng)
+        self.step_index += 1
 
     def step_metrics(self) -> dict:
         """The backend's extra metrics of the step just taken (none for kinematics)."""
         return getattr(self.robots, "step_metrics", dict)()
 
     def measure(self, rng: np.random.Generator) -> Measurements:
-        return draw_measurements(self.model, self.robot_positions, self.target_positions, rng)
+        """The measurements of the current true state. Every fix is drawn whatever the
+        GPS windows say (the random stream does not depend on them); an outage then
+        removes the fix and a fault adds its bias."""
+        z = draw_measurements(self.model, self.robot_positions, self.target_positions, rng)
+        if not (self.gps.outages or self.gps.faults):
+            return z
+        out, bias = gps_schedule(self.gps, self.step_index, len(z.gps))
+        return replace(z, gps=z.gps + bias, gps_valid=z.gps_valid & ~out)
 
 
 def make_backend(scenario: Scenario, positions: np.ndarray, model: SystemModel):

@@ -81,11 +81,26 @@ def run_team(
         transport = make_transport(scenario.team.transport, scenario.team.step_timeout)
     with transport:
         transport.start(briefings)
-        reports = {i: _prior_report(prior, i) for i in range(n)}
+        prior_reports = {i: _prior_report(prior, i) for i in range(n)}
         row = prior_row(prior, world.robot_positions, world.target_positions, comm_range)
+        counts, sub_rounds, start = RadioCounts(), 0, time.perf_counter()
+        reports = prior_reports
+        if scenario.sense_before_moving:  # DESIGN 1: every robot measures, then relays
+            reports, sub_rounds = _estimate_phase(
+                transport, radio, world, alive, 0, rng, counts, scenario, reports
+            )
+            row.update(_gps_counts(reports, alive))
         history.record(
-            world, alive, reports, row, _network_row(0, alive, 0, RadioCounts(), reports, 0.0, 0, 0)
+            world,
+            alive,
+            prior_reports,
+            row,
+            _network_row(
+                0, alive, sub_rounds, counts, reports, 1e3 * (time.perf_counter() - start), 0, 0
+            ),
+            gps_from=reports,
         )
+        posterior0 = report_belief(reports[0])
         for t in range(1, scenario.steps + 1):
             start = time.perf_counter()
             timeouts_before, bytes_before = _transport_counts(transport)
@@ -109,17 +124,15 @@ def run_team(
                 if actions.get(i) is not None:
                     u[i] = actions[i].u
             world.step(u, rng)
-            z = world.measure(rng)
-            transport.exchange({i: Sensed(t, _readings(z, i, t, alive)) for i in live})
-            hops = scenario.team.max_hops or max(len(live) - 1, 1)
-            inbox, used = _sub_rounds(transport, radio, world, alive, t, "estimate", counts, hops)
-            sub_rounds += used
-            answers = transport.exchange({i: EndPhase(t, "estimate", inbox[i]) for i in live})
             previous = reports
-            reports = {i: answers.get(i) or previous[i] for i in live}
+            reports, used = _estimate_phase(
+                transport, radio, world, alive, t, rng, counts, scenario, previous
+            )
+            sub_rounds += used
 
             row = _metrics_row(t, reports, previous, actions, u, world, alive, comm_range)
             row.update(world.step_metrics())
+            row.update(_gps_counts(reports, alive))
             timeouts_after, bytes_after = _transport_counts(transport)
             history.record(
                 world,
@@ -142,7 +155,28 @@ def run_team(
             if progress is not None:
                 progress(t)
     extras = getattr(world.robots, "metrics", lambda: {})()
-    return history.result(scenario, extras, faults, scenario.team.transport)
+    return history.result(scenario, extras, faults, scenario.team.transport, posterior0)
+
+
+def _estimate_phase(transport, radio, world, alive, t, rng, counts, scenario, previous):
+    """The world measures its true state (the centralized loop's draw) and gives each live
+    robot only its own readings; the estimation sub-rounds relay them; every robot
+    answers its Report (one that did not answer keeps its previous report). Returns the
+    reports and the sub-rounds used."""
+    live = np.flatnonzero(alive).tolist()
+    z = world.measure(rng)
+    transport.exchange({i: Sensed(t, _readings(z, i, t, alive)) for i in live})
+    hops = scenario.team.max_hops or max(len(live) - 1, 1)
+    inbox, used = _sub_rounds(transport, radio, world, alive, t, "estimate", counts, hops)
+    answers = transport.exchange({i: EndPhase(t, "estimate", inbox[i]) for i in live})
+    return {i: answers.get(i) or previous[i] for i in live}, used
+
+
+def _gps_counts(reports, alive) -> dict:
+    """metrics.csv's GPS columns, from the lowest-indexed live robot's filter (the robot
+    whose belief trajectory.npz's est_* arrays hold)."""
+    report = reports[int(np.flatnonzero(alive)[0])]
+    return {"gps_fixes": int(sum(report.gps_used)), "gps_rejected": report.gps_rejected}
 
 
 def _transport_counts(transport) -> tuple[int, int]:
@@ -195,6 +229,8 @@ def _prior_report(prior: Belief, robot: int) -> Report:
         prior.target_mean.tolist(),
         prior.target_cov.tolist(),
         0.0,
+        0,
+        [False] * prior.n_robots,
         0,
     )
 
@@ -321,7 +357,9 @@ class _TeamHistory:
         self.metrics: list[dict] = []
         self.network: list[dict] = []
 
-    def record(self, world, alive, reports, row, network_row, u=None, actions=None):
+    def record(self, world, alive, reports, row, network_row, u=None, actions=None, gps_from=None):
+        """One row; ``gps_from`` the reports whose GPS screen gps_used records (default
+        ``reports``: at step 0 the beliefs are the prior's, the screen the measurement's)."""
         n = self.n
         live = np.flatnonzero(alive)
         true_robots = world.robot_positions.copy()
@@ -334,6 +372,9 @@ class _TeamHistory:
         rows = np.stack([2 * members, 2 * members + 1], axis=1).ravel()
         cov[np.ix_(rows, rows)] = reference.robot_cov
         robots, targets = _estimates({i: reports[i] for i in live}, n, self.m)
+        screen = (gps_from or reports)[int(live[0])]
+        gps_used = np.zeros(n, dtype=bool)
+        gps_used[screen.members] = screen.gps_used
         for key, value in (
             ("true_robots", true_robots),
             ("true_targets", world.target_positions.copy()),
@@ -341,6 +382,7 @@ class _TeamHistory:
             ("robot_cov", cov),
             ("est_targets", np.asarray(reference.target_mean, dtype=float)),
             ("target_cov", np.asarray(reference.target_cov, dtype=float)),
+            ("gps_used", gps_used),
             ("alive", alive.copy()),
             ("beliefs_robots", robots),
             ("beliefs_targets", targets),
@@ -358,7 +400,7 @@ class _TeamHistory:
         self.metrics.append(row)
         self.network.append(network_row)
 
-    def result(self, scenario, extras, faults, transport) -> RunResult:
+    def result(self, scenario, extras, faults, transport, posterior0) -> RunResult:
         arrays = {
             k: (np.stack(v) if v else np.zeros((0, self.n, 2))) for k, v in self.lists.items()
         }
@@ -369,5 +411,6 @@ class _TeamHistory:
             backend_metrics=extras,
             network=self.network,
             team={"faults": faults, "transport": transport, "arrays": team_arrays},
+            posterior0=posterior0,
             **arrays,
         )

@@ -30,7 +30,9 @@ Between the world (simulation only) and one robot node, in order each step:
    never seen by other robots).
 
 Before the first step :class:`Briefing` (the mission: scenario, the common prior, the
-team); :class:`Lost` whenever membership says a robot is gone (answered by :class:`Ack`);
+team), then, unless ``scenario.sense_before_moving`` is off, step 0: items 3 and 4 alone
+(the measurement before the first move, DESIGN 1; the node updates without predicting);
+:class:`Lost` whenever membership says a robot is gone (answered by :class:`Ack`);
 :class:`Stop` at the end.
 """
 
@@ -45,7 +47,7 @@ import numpy as np
 
 from safetrack.errors import SafetrackError
 
-VERSION = 1
+VERSION = 2  # 2: Report carries the GPS screen (DESIGN 8)
 
 
 class MessageError(SafetrackError):
@@ -156,6 +158,8 @@ class Report:
     target_cov: list[list[list[float]]]
     estimate_ms: float
     packets: int  # packets of this step it updated with (its own included)
+    gps_used: list[bool]  # per member: its fix of this step reached the update
+    gps_rejected: int  # fixes of this step its gate rejected
 
 
 @dataclass(frozen=True)

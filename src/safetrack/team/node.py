@@ -21,8 +21,9 @@ import time
 import numpy as np
 
 from safetrack.config import Scenario
-from safetrack.estimation import make_estimator
+from safetrack.estimation import filter_step, make_estimator, planning_model
 from safetrack.estimation.belief import Belief
+from safetrack.estimation.gps import GpsGate
 from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements
 from safetrack.planning import PlanningProblem, get_planner
@@ -68,6 +69,10 @@ class RobotNode:
         self.step = 0
         self._new_step(0)
         self._configure()
+        self.gate = GpsGate(self.scenario.gps, self.model.gps_var, len(self.members))
+        # Per member: its fix reached this robot's last update (the next plan counts the
+        # others as without GPS; see estimation.planning_model).
+        self.gps_used = np.ones(len(self.members), dtype=bool)
 
     # -- the one entry point ------------------------------------------------------------
     def handle(self, event) -> list:
@@ -142,6 +147,8 @@ class RobotNode:
             b.robot_mean[keep], b.robot_cov[np.ix_(rows, rows)], b.target_mean, b.target_cov, joint
         )
         self.u_team = self.u_team[keep]
+        self.gate.remove(i)
+        self.gps_used = np.delete(self.gps_used, i)
         self.members.remove(robot)
         self.packets.pop(robot, None)
         self.choices.pop(robot, None)
@@ -176,7 +183,11 @@ class RobotNode:
     # -- planning -------------------------------------------------------------------------
     def _problem(self) -> PlanningProblem:
         return PlanningProblem(
-            self.belief, self.model, self.scenario.planner, self.candidates, self.scenario.seed
+            self.belief,
+            planning_model(self.model, self.gps_used),
+            self.scenario.planner,
+            self.candidates,
+            self.scenario.seed,
         )
 
     def _plan_replicated(self) -> None:
@@ -236,7 +247,11 @@ class RobotNode:
         for o, packet in self.packets.items():
             u[self.members.index(o)] = packet.u
         z = self._measurements()
-        self.belief = self.estimator.update(self.estimator.predict(self.belief, u), z)
+        # Step 0 is the measurement before the first move (DESIGN 1): no prediction.
+        self.belief, screened = filter_step(
+            self.estimator, self.gate, self.belief, z, u if self.step > 0 else None
+        )
+        self.gps_used = screened.used
         b = self.belief
         return Report(
             origin=self.robot,
@@ -248,6 +263,8 @@ class RobotNode:
             target_cov=b.target_cov.tolist(),
             estimate_ms=1e3 * (time.perf_counter() - start),
             packets=len(self.packets),
+            gps_used=screened.used.tolist(),
+            gps_rejected=int(screened.rejected.sum()),
         )
 
     def _measurements(self) -> Measurements:
