@@ -105,6 +105,38 @@ BAD = [
     ),
     ("planner", mutate(("planner", "kind"), "magic"), "planner.kind: unknown planner"),
     ("estimator", mutate(("model", "estimator"), "kalman"), "model.estimator: Input should be"),
+    (
+        "layout-name",
+        mutate(("targets", "initial"), {"layout": "circl", "count": 3}),
+        "targets.initial.layout: Input should be 'circle', 'line', 'grid' or 'uniform'",
+    ),
+    (
+        "positions-shape",
+        mutate(("targets", "initial"), 5),
+        "targets.initial: must be a list of [x, y] positions, or a layout mapping",
+    ),
+    (
+        "cov-shape",
+        mutate(("targets", "initial_cov"), "big"),
+        "targets.initial_cov: must be a positive number (s I), a 2 x 2 matrix or the full",
+    ),
+    (
+        "gps-window-order",
+        mutate(("gps",), {"outages": [{"robots": [0], "from": 9, "to": 3}]}),
+        "gps.outages.0: from (9) is after to (3)",
+    ),
+    (
+        "gps-window-beyond",
+        mutate(("gps",), {"outages": [{"robots": [0], "from": 9, "to": 60}]}),
+        "gps.outages.0.to: step 60 is beyond steps = 50",
+    ),
+    (
+        "gps-robot",
+        mutate(("gps",), {"faults": [{"robots": [4], "from": 1, "to": 2, "bias": [8, 0]}]}),
+        "gps.faults.0.robots: no robot 4 (the team has 4: 0..3)",
+    ),
+    ("gps-gate", mutate(("gps",), {"gate": 1.5}), "gps.gate: Input should be less than 1"),
+    ("gps-gate-zero", mutate(("gps",), {"gate": 0.0}), "gps.gate: Input should be greater than 0"),
 ]
 
 

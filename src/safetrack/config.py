@@ -569,7 +569,12 @@ def load_scenario(source: str | Path, **overrides: Any) -> Scenario:
         else:
             data[key] = value
     scenario = validate(Scenario, data, where)
-    check_scenario(scenario, where)
+    try:
+        check_scenario(scenario, where)
+    except InputError as error:
+        if overrides.get("steps") is not None and "beyond steps" in str(error):
+            raise InputError(f"{error} (steps set by --steps)") from None
+        raise
     return scenario
 
 

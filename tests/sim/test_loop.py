@@ -14,7 +14,8 @@ PAPER = ["paper-n4m5", "paper-n5m5", "paper-n6m5"]
 # Team scenarios kill robots at fixed steps; tests/team runs them whole.
 @pytest.mark.parametrize("name", [n for n in builtin_scenarios() if not n.startswith("team-")])
 def test_every_builtin_scenario_runs_briefly(name):
-    scenario = load_scenario(name, steps=3 if name != "single-step" else None)
+    full = name == "single-step" or name.startswith("gps-")  # windows need their steps
+    scenario = load_scenario(name, steps=None if full else 3)
     result = run_scenario(scenario)
     assert len(result.metrics) == scenario.steps + 1
     assert set(COLUMNS) <= set(result.metrics[0])
@@ -46,11 +47,13 @@ def test_paper_setting_stays_connected(paper_run):
         assert row["lambda2_true"] > 0 and row["lambda2_est"] > 0
 
 
-def test_paper_setting_keeps_its_distance(paper_run):
+def test_paper_setting_keeps_its_distance_from_the_first_step(paper_run):
+    """Sensing before moving (DESIGN 1): no warm-up is excused. On the bare prior
+    (P_R0 = 25 I) step 1 brought true robots to 1.71 / 2.17 / 2.43 m (d_min = 3)."""
     d_min = paper_run.scenario.safety.d_min
-    after = paper_run.metrics[3:]  # the first steps start from P_R0 = 25 I
-    assert min(row["min_dist_est"] for row in after) >= d_min - 0.2
-    assert min(row["min_dist_true"] for row in after) >= d_min - 0.4
+    after = paper_run.metrics[1:]
+    assert min(row["min_dist_est"] for row in after) >= d_min - 0.1
+    assert min(row["min_dist_true"] for row in after) >= d_min - 0.5
 
 
 def test_paper_setting_tracks_the_targets(paper_run):

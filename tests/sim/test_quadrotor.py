@@ -64,6 +64,8 @@ def test_short_quadrotor_run_of_each_paper_setting(name, tmp_path):
     assert np.load(tmp_path / "trajectory.npz")["positions_3d"].shape[0] == 4
     rows = result.metrics
     assert all(row["lambda2_true"] > 0 for row in rows[1:])
+    # Sensing before moving keeps the first steps apart on the drones too.
+    assert min(row["min_dist_true"] for row in rows[1:]) >= result.scenario.safety.d_min - 0.5
     assert rows[-1]["sq_err_targets"] < 1e-2 * rows[0]["sq_err_targets"]
     assert rows[-1]["altitude_min"] > 1.5  # climbing to 2 m during the first 2 s
     assert result.backend_metrics["positions_3d"].shape == (4, result.true_robots.shape[1], 3)

@@ -36,16 +36,14 @@ def assert_same_metrics(a, b, rtol=1e-9):
                 )
 
 
-def test_team_reproduces_run_exactly(tmp_path):
-    """Memory transport, no loss, flood, greedy: every robot's belief is the centralized one."""
-    assert (
-        main(["run", "paper-n5m5", "--out", str(tmp_path / "run"), "--no-animation", "--quiet"])
-        == 0
-    )
-    assert (
-        main(["team", "paper-n5m5", "--out", str(tmp_path / "team"), "--no-animation", "--quiet"])
-        == 0
-    )
+@pytest.mark.parametrize("name", ["paper-n5m5", "gps-denied-n5m5"])
+def test_team_reproduces_run_exactly(tmp_path, name):
+    """Memory transport, no loss, flood, greedy: every robot's belief is the centralized
+    one, from the measurement before the first move on, and with every robot's own GPS
+    gate deciding as the centralized filter's does."""
+    for command in ("run", "team"):
+        out = str(tmp_path / command)
+        assert main([command, name, "--out", out, "--no-animation", "--quiet"]) == 0
     assert_same_metrics(
         read(tmp_path / "run" / "metrics.csv"), read(tmp_path / "team" / "metrics.csv")
     )
@@ -60,6 +58,8 @@ def test_team_reproduces_run_exactly(tmp_path):
     np.testing.assert_allclose(team["true_robots"], run["true_robots"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(team["u"], run["u"], rtol=0, atol=1e-12)
     assert team["beliefs_robots"].shape == (51, 5, 5, 2) and team["alive"].all()
+    np.testing.assert_array_equal(team["gps_used"], run["gps_used"])
+    np.testing.assert_allclose(team["posterior0_robots"], run["posterior0_robots"], atol=1e-12)
 
 
 def with_blocks(tmp_path, name="s.yaml", **blocks):
