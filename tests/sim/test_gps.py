@@ -114,3 +114,23 @@ def test_gps_outputs(gps_runs, tmp_path):
     )
     assert not data["gps_used"][20:36, :2].any() and data["gps_used"][14].all()
     assert data["posterior0_robot_cov"].shape == (10, 10)
+
+
+def test_fig2_shades_each_gps_window_and_the_map_rings_robots_without_a_fix(gps_runs):
+    import matplotlib.pyplot as plt
+
+    from safetrack.viz.plots import draw_map, fig2_column, gps_windows
+
+    result = gps_runs["gated"]
+    s = result.scenario
+    fig, axes = plt.subplots(4, 1)
+    fig2_column(axes, result.metrics, s.safety.eps, s.safety.d_min, windows=gps_windows(s))
+    for ax in axes:
+        spans = sorted((p.get_x(), p.get_x() + p.get_width()) for p in ax.patches)
+        assert spans == [(14.5, 35.5), (19.5, 30.5)]
+    plt.close(fig)
+    fig, ax = plt.subplots()
+    draw_map(ax, result, 25)
+    ring = [c for c in ax.collections if c.get_label() == "no GPS fix used"]
+    np.testing.assert_allclose(ring[0].get_offsets(), result.true_robots[25, :2])
+    plt.close(fig)

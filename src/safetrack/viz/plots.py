@@ -71,8 +71,25 @@ def plot_plan(problem, result, path: str | Path) -> None:
 # closed-loop runs (they read RunResult-like data only)
 
 
-def fig2_column(axes, metrics: list[dict], eps: float, d_min: float, title: str = "") -> None:
-    """The paper's Fig. 2 column on four axes: squared error, trace, lambda_2, min distance."""
+NO_FIX_COLOR = "tab:orange"
+
+
+def gps_windows(scenario) -> list[tuple[int, int, str, str]]:
+    """(from, to, label, colour) of each GPS outage and fault window (DESIGN 8)."""
+    robots = lambda window: ", ".join(map(str, window.robots))  # noqa: E731
+    return [
+        (w.from_, w.to, f"GPS outage: robots {robots(w)}", "0.6") for w in scenario.gps.outages
+    ] + [
+        (w.from_, w.to, f"GPS spoofed ({w.bias[0]:g}, {w.bias[1]:g}) m: robots {robots(w)}", "gold")
+        for w in scenario.gps.faults
+    ]
+
+
+def fig2_column(
+    axes, metrics: list[dict], eps: float, d_min: float, title: str = "", windows=()
+) -> None:
+    """The paper's Fig. 2 column on four axes: squared error, trace, lambda_2, min
+    distance; ``windows`` (see :func:`gps_windows`) shaded on each."""
     step = np.array([row["step"] for row in metrics])
     col = lambda key: np.array([row[key] for row in metrics], dtype=float)  # noqa: E731
     ax_err, ax_trace, ax_l2, ax_dist = axes
@@ -94,6 +111,17 @@ def fig2_column(axes, metrics: list[dict], eps: float, d_min: float, title: str 
     if title:
         ax_err.set_title(title)
     for ax in axes:
+        for start, stop, label, color in windows:
+            # A window covers whole steps: shade from half a step before to half after.
+            ax.axvspan(
+                start - 0.5,
+                stop + 0.5,
+                color=color,
+                alpha=0.25,
+                lw=0,
+                label=label if ax is ax_err else None,
+                zorder=0,
+            )
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
 
@@ -137,7 +165,9 @@ def plot_network(result, path: str | Path) -> None:
 def plot_fig2(result, path: str | Path) -> None:
     fig, axes = plt.subplots(4, 1, figsize=(5, 10), sharex=True)
     s = result.scenario
-    fig2_column(axes, result.metrics, s.safety.eps, s.safety.d_min, title=s.name)
+    fig2_column(
+        axes, result.metrics, s.safety.eps, s.safety.d_min, title=s.name, windows=gps_windows(s)
+    )
     fig.tight_layout()
     save(fig, path)
 
@@ -149,14 +179,23 @@ def plot_fig2_grid(results, path: str | Path) -> None:
     for k, result in enumerate(results):
         s = result.scenario
         n, m = result.true_robots.shape[1], result.true_targets.shape[1]
-        fig2_column(axes[:, k], result.metrics, s.safety.eps, s.safety.d_min, f"N={n}, M={m}")
+        fig2_column(
+            axes[:, k],
+            result.metrics,
+            s.safety.eps,
+            s.safety.d_min,
+            f"N={n}, M={m}",
+            windows=gps_windows(s),
+        )
     fig.tight_layout()
     save(fig, path)
 
 
 def draw_map(ax, result, t: int, trail: bool = True) -> None:
     """Top-down view at step t: trajectories so far, positions, 2-sigma ellipses of the
-    estimates, and the communication edges weighted by a_ij (true positions)."""
+    estimates, and the communication edges weighted by a_ij (true positions). Where a
+    robot's GPS fix did not reach the filter (never had one, an outage, rejected by the
+    gate), its true track is dotted in orange and, at step t, the robot ringed."""
     from safetrack.safety.connectivity import adjacency
 
     s = result.scenario
@@ -186,6 +225,22 @@ def draw_map(ax, result, t: int, trail: bool = True) -> None:
             )
         for j in range(true_t.shape[1]):
             ax.plot(true_t[:, j, 0], true_t[:, j, 1], color=TARGET_COLOR, lw=1, ls="--", alpha=0.7)
+    no_fix = ~result.gps_used[: t + 1]  # (t+1, N)
+    if trail and no_fix[1:].any():
+        where = true_r[1:][no_fix[1:]]
+        ax.scatter(where[:, 0], where[:, 1], s=6, color=NO_FIX_COLOR, zorder=2)
+    if no_fix[-1].any():
+        ringed = true_r[-1][no_fix[-1]]
+        ax.scatter(
+            ringed[:, 0],
+            ringed[:, 1],
+            s=150,
+            facecolors="none",
+            edgecolors=NO_FIX_COLOR,
+            lw=1.5,
+            zorder=4,
+            label="no GPS fix used",
+        )
     for i in range(n):
         P = result.robot_cov[t][2 * i : 2 * i + 2, 2 * i : 2 * i + 2]
         if not np.all(np.isfinite(P)):  # team mode: a robot that died
