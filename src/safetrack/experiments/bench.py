@@ -202,13 +202,12 @@ def bench_loop(
         row = {"section": "loop", "scenario": name, "backend": backend, "steps": len(metrics)}
         for part in ("plan_ms", "safety_ms", "estimate_ms"):
             row[part] = float(np.median([m[part] for m in metrics]))
-        after3 = result.metrics[3:]
-        row.update(
+        row.update(  # safety from step 1 (the robots sense before moving)
             min_lambda2_true=min(m["lambda2_true"] for m in metrics),
             min_lambda2_est=min(m["lambda2_est"] for m in metrics),
             min_dist_true=min(m["min_dist_true"] for m in metrics),
-            min_dist_true_after_3=min(m["min_dist_true"] for m in after3),
-            min_dist_est_after_3=min(m["min_dist_est"] for m in after3),
+            min_dist_est=min(m["min_dist_est"] for m in metrics),
+            min_dist_true_step1=metrics[0]["min_dist_true"],
             prior_sq_err_targets=result.metrics[0]["sq_err_targets"],
             max_sq_err_targets_after_10=max(m["sq_err_targets"] for m in result.metrics[10:]),
             final_sq_err_robots=result.metrics[-1]["sq_err_robots"],
@@ -284,12 +283,15 @@ def bench_safety(episodes: int = 200, steps: int = 30) -> list[dict]:
 
 
 def format_rows(rows: list[dict]) -> str:
+    from safetrack.experiments.bench_gps import format_gps_row
     from safetrack.experiments.bench_team import format_team_row
 
     lines = []
     for row in rows:
         if row["section"].startswith("team"):
             lines.append(format_team_row(row))
+        elif row["section"].startswith("gps"):
+            lines.append(format_gps_row(row))
         elif row["section"] == "greedy":
             b = row["batched"]
             line = (
@@ -327,9 +329,9 @@ def format_rows(rows: list[dict]) -> str:
             )
             lines.append(
                 f"    min lambda2 true {row['min_lambda2_true']:.4f}, est "
-                f"{row['min_lambda2_est']:.4f}; min distance true {row['min_dist_true']:.2f} m "
-                f"(after step 3: true {row['min_dist_true_after_3']:.2f}, est "
-                f"{row['min_dist_est_after_3']:.2f}); target sq. error: prior "
+                f"{row['min_lambda2_est']:.4f}; min distance from step 1: true "
+                f"{row['min_dist_true']:.2f} m, est {row['min_dist_est']:.2f} m (step 1: "
+                f"{row['min_dist_true_step1']:.2f}); target sq. error: prior "
                 f"{row['prior_sq_err_targets']:.0f}, max after step 10 "
                 f"{row['max_sq_err_targets_after_10']:.2f}, final "
                 f"{row['final_sq_err_targets']:.3f} (robots {row['final_sq_err_robots']:.3f}) m^2; "
@@ -362,9 +364,7 @@ def format_rows(rows: list[dict]) -> str:
                     f"by > 0.5 m {pct[kind + '_closer_by_0.5']:5.1f} %, disconnected "
                     f"{pct[kind + '_disconnected']:5.1f} %"
                 )
-            lines.append(
-                f"    min true distance after step 3: {row['min_true_distance_after_3']:.2f} m"
-            )
+            lines.append(f"    min true distance from step 1: {row['min_true_distance']:.2f} m")
     return "\n".join(lines)
 
 
@@ -386,6 +386,7 @@ SECTIONS = {
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5"), "quadrotor"
     ),
     "safety": lambda quick: bench_safety(10 if quick else 200, 10 if quick else 30),
+    "gps": lambda quick: _gps_section(quick),
     "team": lambda quick: _team().bench_team((4,) if quick else (4, 6, 10), 4 if quick else 10),
     "team-loss": lambda quick: _team().bench_team_loss(
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5"),
@@ -393,6 +394,12 @@ SECTIONS = {
         12 if quick else 50,
     ),
 }
+
+
+def _gps_section(quick: bool) -> list[dict]:
+    from safetrack.experiments.bench_gps import bench_gps
+
+    return bench_gps(quick)
 
 
 def _team():

@@ -87,17 +87,28 @@ def _satisfied(positions, m, cfg, tol: float = 0.0) -> bool:
     return bool(clear and algebraic_connectivity(positions, cfg.comm_range, m) >= cfg.eps - tol)
 
 
-def safety_statistics(episodes: int, steps: int, kappa: float, first_seed: int = 0) -> dict:
-    """Totals over ``episodes`` random episodes, plus min true distance after step 3."""
+def safety_statistics(
+    episodes: int, steps: int, kappa: float, first_seed: int = 0, sense_before_moving: bool = True
+) -> dict:
+    """Totals over ``episodes`` random episodes, plus the min true distance from step 1
+    (``sense_before_moving`` False plans the first step on the bare prior, for the
+    before/after comparison)."""
     totals: dict = {}
     worst_true_distance = np.inf
     for seed in range(first_seed, first_seed + episodes):
-        result = run_scenario(random_episode(seed, steps, kappa))
+        scenario = random_episode(seed, steps, kappa)
+        scenario = scenario.model_copy(update={"sense_before_moving": sense_before_moving})
+        result = run_scenario(scenario)
         for key, value in episode_violations(result).items():
             totals[key] = totals.get(key, 0) + value
         worst_true_distance = min(
-            worst_true_distance, *(row["min_dist_true"] for row in result.metrics[3:])
+            worst_true_distance, *(row["min_dist_true"] for row in result.metrics[1:])
         )
         del result
-    totals.update(episodes=episodes, kappa=kappa, min_true_distance_after_3=worst_true_distance)
+    totals.update(
+        episodes=episodes,
+        kappa=kappa,
+        sense_before_moving=sense_before_moving,
+        min_true_distance=worst_true_distance,
+    )
     return totals
