@@ -84,14 +84,63 @@ def test_recovery_from_a_collision_pushes_apart():
     assert np.linalg.norm(np.diff(positions + result.u, axis=0)) > 2.0 + 1.0
 
 
+def finite_difference_gradient(f, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    gradient = np.zeros_like(x)
+    for k in range(x.size):
+        e = np.zeros_like(x)
+        e.flat[k] = h
+        gradient.flat[k] = (f(x + e) - f(x - e)) / (2 * h)
+    return gradient
+
+
+def slsqp(objective, x0, rows, speeds, n_robots, u_max):
+    """An independent solve of a filter QP with scipy's SLSQP: ``rows`` (x -> values >= 0),
+    the speed limits as |u_i|^2 <= u_max^2 on the first 2 n_robots variables."""
+    from scipy.optimize import minimize
+
+    constraints = [{"type": "ineq", "fun": row} for row in rows]
+    if speeds:
+        constraints += [
+            {"type": "ineq", "fun": lambda x, i=i: u_max**2 - x[2 * i] ** 2 - x[2 * i + 1] ** 2}
+            for i in range(n_robots)
+        ]
+    return minimize(
+        objective,
+        x0,
+        constraints=constraints,
+        method="SLSQP",
+        options={"ftol": 1e-16, "maxiter": 1000},
+    ).x
+
+
 def test_disconnected_pessimistic_graph_recovers_on_the_nominal_one():
+    """The answer is the QP of the module docstring on the nominal graph, solved here
+    with SLSQP and lambda_2's gradient by finite differences."""
     config = SafetyConfig(margin_sigmas=2.0, margin_cap=1.0)
     safety = SafetyFilter(config, U_MAX)
     positions = np.array([[0.0, 0.0], [9.5, 0.0]])  # inside r_c = 10, but not with margins
-    result = safety.filter(positions, np.eye(4), np.array([[-1.0, 0.0], [1.0, 0.0]]))
-    assert result.mode is ConnectivityMode.NOMINAL
+    u_des = np.array([[-1.0, 0.0], [1.0, 0.0]])
+    result = safety.filter(positions, np.eye(4), u_des)
+    assert result.mode is ConnectivityMode.NOMINAL and result.status is QPStatus.SOLVED
+
+    def lambda2(x):
+        return algebraic_connectivity(x.reshape(2, 2), config.comm_range)
+
+    beta = finite_difference_gradient(lambda2, positions.ravel())
+    bound = -config.gamma_connectivity * (lambda2(positions.ravel()) - config.eps)
+    expected = slsqp(
+        lambda u: 0.5 * np.sum((u - u_des.ravel()) ** 2),
+        np.zeros(4),
+        [lambda u: beta @ u - bound],
+        True,
+        2,
+        U_MAX,
+    )
+    np.testing.assert_allclose(result.u.ravel() / result.scale, expected, atol=1e-6)
+    # lambda_2 is below eps here: the row pulls the pair together against u_des.
+    assert result.u[0, 0] > 0.1 and result.u[1, 0] < -0.1
     before = algebraic_connectivity(positions, config.comm_range)
-    assert algebraic_connectivity(positions + result.u, config.comm_range) >= before
+    assert algebraic_connectivity(positions + result.u, config.comm_range) > before
 
 
 def test_disconnected_team_draws_the_closest_pair_together():
@@ -105,12 +154,36 @@ def test_disconnected_team_draws_the_closest_pair_together():
 
 
 def test_infeasible_rows_are_relaxed_not_fatal():
-    # Three robots piled together: the collision rows cannot all hold within u_max.
-    safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), 0.1)
+    """Three robots piled together: the collision rows cannot all hold within u_max. The
+    answer is the exact-penalty QP of the module docstring (unit-gradient rows, slack
+    penalty SLACK_PENALTY), solved here with SLSQP."""
+    from safetrack.safety.cbf import SLACK_PENALTY
+
+    u_max = 0.1
+    safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), u_max)
     positions = np.array([[0.0, 0.0], [0.5, 0.0], [0.25, 0.4]])
     result = safety.filter(positions, 0.01 * np.eye(6), np.zeros((3, 2)))
     assert result.status is QPStatus.RELAXED and result.slack_max > 0
-    assert np.all(np.isfinite(result.u))
+    gradients, bounds = [], []
+    for i, j in zip(*np.triu_indices(3, 1), strict=True):
+        d = positions[i] - positions[j]
+        a = np.zeros((3, 2))
+        a[i], a[j] = 2 * d, -2 * d
+        norm = np.linalg.norm(a)
+        gradients.append(a.ravel() / norm)
+        bounds.append(-(d @ d - 3.0**2) / norm)  # gamma_collision = 1, d_min = 3
+    G, c = np.array(gradients), np.array(bounds)
+    expected = slsqp(  # variables (u, s); objective scaled by 1 / SLACK_PENALTY
+        lambda x: 0.5 * x[:6] @ x[:6] / SLACK_PENALTY + x[6:].sum(),
+        np.r_[np.zeros(6), np.full(3, 10.0)],
+        [lambda x: G @ x[:6] + x[6:] - c, lambda x: x[6:]],
+        True,
+        3,
+        u_max,
+    )
+    np.testing.assert_allclose(result.u.ravel(), expected[:6], atol=1e-5)
+    assert result.slack_max == pytest.approx(expected[6:].max(), rel=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(result.u, axis=1), u_max, rtol=1e-6)
 
 
 def test_a_failed_solve_falls_back_to_zero_input():
