@@ -37,18 +37,32 @@ def test_autodiff_objective_gradient_matches_finite_differences():
     np.testing.assert_allclose(gradient, numeric, rtol=1e-5, atol=1e-9)
 
 
-def test_bounded_nlp_respects_the_bound_and_reaches_the_exhaustive_optimum():
-    gaps = []
-    for seed in range(8):
-        rng = np.random.default_rng(seed)
-        problem = random_problem(rng, 1 + seed % 3, 2)
-        nlp = plan(problem, "nlp-bounded", initial_guess="greedy")
-        exhaustive = plan(problem, "exhaustive")
-        assert nlp.status is PlanStatus.SOLVED
-        assert np.all(np.linalg.norm(nlp.controls, axis=1) <= problem.magnitude * (1 + 1e-6))
-        gaps.append(nlp.objective / exhaustive.objective)
-    assert max(gaps) < 1.01  # within 1 % of, or better than, the discrete optimum
-    assert np.mean(gaps) <= 1.0 + 1e-3
+# Random problems (tests/problems.py, N = 2-3, M = 2) on which greedy is not optimal.
+GREEDY_SUBOPTIMAL = (6, 10, 11, 12, 33, 43, 46)
+
+
+def test_bounded_nlp_moves_and_improves_where_greedy_is_not_optimal():
+    """The continuous bounded problem contains every candidate, so its optimum is at or
+    below the discrete one. From the zero input (not the answer) the solver must move and
+    reach the exhaustive optimum (within 1 %; below it on average); from greedy's answer
+    it must improve on it: an NLP that returned its start would fail both."""
+    zero_gaps = []
+    for seed in GREEDY_SUBOPTIMAL:
+        problem = random_problem(np.random.default_rng(seed), 2 + seed % 2, 2)
+        greedy, exhaustive = plan(problem, "greedy"), plan(problem, "exhaustive")
+        assert greedy.objective > exhaustive.objective * (1 + 1e-6)  # the premise
+        f_zero = problem.objective()(problem.belief.robot_mean[None])[0]
+        for start in ("zero", "greedy"):
+            nlp = plan(problem, "nlp-bounded", initial_guess=start)
+            assert nlp.status is PlanStatus.SOLVED
+            assert np.all(np.linalg.norm(nlp.controls, axis=1) <= problem.magnitude * (1 + 1e-6))
+            assert nlp.objective <= exhaustive.objective * 1.01
+            if start == "zero":
+                assert np.abs(nlp.controls).max() > 0.5 and nlp.objective < f_zero
+                zero_gaps.append(nlp.objective / exhaustive.objective)
+            else:
+                assert nlp.objective < greedy.objective * (1 - 1e-4)
+    assert np.mean(zero_gaps) < 1 - 1e-3  # measured 0.996
 
 
 def test_unbounded_nlp_is_not_worse_than_greedy_on_average():
