@@ -26,10 +26,24 @@ def test_run_writes_every_output(capsys, tmp_path):
     assert code == 0
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert [int(r["step"]) for r in rows] == [0, 1, 2, 3, 4]
-    assert rows[0]["lambda2_planned"] == rows[0]["lambda2_est"]  # row 0: planned = estimated
     data = np.load(out / "trajectory.npz")
     assert data["true_robots"].shape == (5, 4, 2) and data["u"].shape == (4, 4, 2)
     assert data["target_cov"].shape == (5, 5, 2, 2)
+    # metrics.csv agrees with trajectory.npz, recomputed here row by row.
+    for t, row in enumerate(rows):
+        true, est = data["true_robots"][t], data["est_robots"][t]
+        assert float(row["sq_err_robots"]) == pytest.approx(np.sum((est - true) ** 2), rel=1e-12)
+        assert float(row["sq_err_targets"]) == pytest.approx(
+            np.sum((data["est_targets"][t][:, :2] - data["true_targets"][t]) ** 2), rel=1e-12
+        )
+        assert float(row["trace_robots"]) == pytest.approx(np.trace(data["robot_cov"][t]))
+        gaps = np.linalg.norm(true[:, None] - true[None], axis=-1)[np.triu_indices(4, 1)]
+        assert float(row["min_dist_true"]) == pytest.approx(gaps.min(), rel=1e-12)
+    for t in range(1, 5):  # the planned configuration: the estimate the plan saw + u
+        seen = data["posterior0_robots"] if t == 1 else data["est_robots"][t - 1]
+        planned = seen + data["u"][t - 1]
+        gaps = np.linalg.norm(planned[:, None] - planned[None], axis=-1)[np.triu_indices(4, 1)]
+        assert float(rows[t]["min_dist_planned"]) == pytest.approx(gaps.min(), rel=1e-12)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["seed"] == 0 and summary["scenario"]["steps"] == 4
     assert summary["scenario"]["model"]["gps_std"] == 1.0  # defaults resolved

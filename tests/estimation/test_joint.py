@@ -48,7 +48,21 @@ def test_joint_covariance_stays_spd_and_its_blocks_are_the_marginals(seed, n, m,
         np.testing.assert_allclose(P, P.T, atol=1e-12 * np.abs(P).max())
         assert np.linalg.eigvalsh(P).min() > 0
         np.testing.assert_array_equal(b.robot_cov, P[: 2 * n, : 2 * n])
-        np.testing.assert_array_equal(joint_covariance(b), P)
+        d = model.target_motion.dim
+        for j in range(m):  # each target's marginal is its block of the joint covariance
+            block = slice(2 * n + d * j, 2 * n + d * (j + 1))
+            np.testing.assert_array_equal(b.target_cov[j], P[block, block])
+        # ... and the joint filter keeps what the decoupled one drops: robot-target
+        # correlation from the range-bearing measurements.
+        assert np.abs(P[: 2 * n, 2 * n :]).max() > 1e-6
+        # A belief without a joint covariance is read as the block diagonal of its marginals.
+        marginals = Belief(b.robot_mean, b.robot_cov, b.target_mean, b.target_cov)
+        expected = np.zeros_like(P)
+        expected[: 2 * n, : 2 * n] = b.robot_cov
+        for j in range(m):
+            block = slice(2 * n + d * j, 2 * n + d * (j + 1))
+            expected[block, block] = b.target_cov[j]
+        np.testing.assert_array_equal(joint_covariance(marginals), expected)
 
 
 def test_joint_filter_is_consistent_where_the_decoupled_one_is_overconfident():

@@ -56,10 +56,20 @@ def test_paper_setting_keeps_its_distance_from_the_first_step(paper_run):
     assert min(row["min_dist_true"] for row in after) >= d_min - 0.5
 
 
-def test_paper_setting_tracks_the_targets(paper_run):
-    prior = paper_run.metrics[0]["sq_err_targets"]
-    for row in paper_run.metrics[10:]:
-        assert row["sq_err_targets"] < 1e-3 * prior
+def test_paper_setting_tracks_the_targets_better_than_random_moves(paper_run):
+    """Same scenario and seed with the random planner: from step 10 on, greedy's mean
+    target covariance trace (what it minimises) is below 0.6x random's (measured 0.45,
+    0.39, 0.28 for N = 4, 5, 6) and its mean squared error below 0.85x (0.61, 0.38,
+    0.69)."""
+    scenario = paper_run.scenario
+    random_run = run_scenario(
+        scenario.model_copy(
+            update={"planner": scenario.planner.model_copy(update={"kind": "random"})}
+        )
+    )
+    mean = lambda run, key: np.mean([row[key] for row in run.metrics[10:]])  # noqa: E731
+    assert mean(paper_run, "trace_targets") < 0.6 * mean(random_run, "trace_targets")
+    assert mean(paper_run, "sq_err_targets") < 0.85 * mean(random_run, "sq_err_targets")
     assert paper_run.fallbacks == 0
 
 

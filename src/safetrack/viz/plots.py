@@ -1,4 +1,8 @@
-"""Static figures (matplotlib, Agg backend)."""
+"""Static figures (matplotlib, Agg backend).
+
+Every ``plot_*`` function writes its figure to ``path``, or, with ``path`` None, returns
+the open :class:`~matplotlib.figure.Figure` (tests read its axes and data; close it).
+"""
 
 from __future__ import annotations
 
@@ -25,13 +29,17 @@ def covariance_ellipse(mean, cov, sigmas: float = 2.0, **style) -> Ellipse:
     return Ellipse(mean, width, height, angle=angle, fill=False, **style)
 
 
-def save(fig, path: str | Path) -> None:
+def save(fig, path: str | Path | None):
+    """Write ``fig`` to ``path`` (atomically) and close it; with None, return it open."""
+    if path is None:
+        return fig
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=130, bbox_inches="tight", format=Path(path).suffix[1:] or "png")
     plt.close(fig)
+    return None
 
 
-def plot_plan(problem, result, path: str | Path) -> None:
+def plot_plan(problem, result, path: str | Path | None = None):
     """One planning decision: beliefs with 2-sigma ellipses, the candidate ring of every
     robot and the chosen moves."""
     belief = problem.belief
@@ -64,7 +72,7 @@ def plot_plan(problem, result, path: str | Path) -> None:
     )
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
-    save(fig, path)
+    return save(fig, path)
 
 
 # ---------------------------------------------------------------------------------------
@@ -126,7 +134,7 @@ def fig2_column(
         ax.legend(fontsize=7, loc="best")
 
 
-def plot_network(result, path: str | Path) -> None:
+def plot_network(result, path: str | Path | None = None):
     """Team mode: messages and bytes the radio carried per step, the belief spread
     between robots, the live robots; failure steps marked."""
     rows = result.network
@@ -159,20 +167,20 @@ def plot_network(result, path: str | Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
-    save(fig, path)
+    return save(fig, path)
 
 
-def plot_fig2(result, path: str | Path) -> None:
+def plot_fig2(result, path: str | Path | None = None):
     fig, axes = plt.subplots(4, 1, figsize=(5, 10), sharex=True)
     s = result.scenario
     fig2_column(
         axes, result.metrics, s.safety.eps, s.safety.d_min, title=s.name, windows=gps_windows(s)
     )
     fig.tight_layout()
-    save(fig, path)
+    return save(fig, path)
 
 
-def plot_fig2_grid(results, path: str | Path) -> None:
+def plot_fig2_grid(results, path: str | Path | None = None):
     """The paper's Fig. 2: one column per setting, side by side."""
     fig, axes = plt.subplots(4, len(results), figsize=(4.2 * len(results), 10), sharex="col")
     axes = np.atleast_2d(axes).reshape(4, len(results))
@@ -188,7 +196,7 @@ def plot_fig2_grid(results, path: str | Path) -> None:
             windows=gps_windows(s),
         )
     fig.tight_layout()
-    save(fig, path)
+    return save(fig, path)
 
 
 def draw_map(ax, result, t: int, trail: bool = True) -> None:
@@ -297,14 +305,14 @@ def set_map_limits(ax, result) -> None:
     ax.set_aspect("equal", adjustable="box")
 
 
-def plot_map(result, path: str | Path, t: int | None = None) -> None:
+def plot_map(result, path: str | Path | None = None, t: int | None = None):
     t = len(result.metrics) - 1 if t is None else t
     fig, ax = plt.subplots(figsize=(7, 7))
     draw_map(ax, result, t)
     set_map_limits(ax, result)
     ax.set_title(f"{result.scenario.name}: step {t}")
     ax.legend(fontsize=7, loc="upper right")
-    save(fig, path)
+    return save(fig, path)
 
 
 # ---------------------------------------------------------------------------------------
@@ -338,7 +346,7 @@ def _ratio_by_size(rows, numerator, denominator):
     return dict(sorted(out.items()))
 
 
-def plot_comparison(rows: list[dict], path: str | Path) -> None:
+def plot_comparison(rows: list[dict], path: str | Path | None = None):
     """The paper's Fig. 3 (objective and time vs N, mean with std bands), plus greedy's
     ratio to the exhaustive optimum and to the NLPs."""
     planners = [p for p in PLANNER_STYLE if any(r["planner"] == p for r in rows)]
@@ -379,10 +387,10 @@ def plot_comparison(rows: list[dict], path: str | Path) -> None:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
     fig.tight_layout()
-    save(fig, path)
+    return save(fig, path)
 
 
-def plot_3d(result, path: str | Path, steps: list[int] | None = None) -> None:
+def plot_3d(result, path: str | Path | None = None, steps: list[int] | None = None):
     """3-D views of the drones (in the air) and the targets (on the ground) at chosen steps
     (default: half-way and the end, as the paper's Gazebo screenshots at t = 50)."""
     positions = result.backend_metrics["positions_3d"]  # (T+1, N, 3)
@@ -432,4 +440,4 @@ def plot_3d(result, path: str | Path, steps: list[int] | None = None) -> None:
         ax.view_init(elev=22, azim=-60)
         ax.set_title(f"{result.scenario.name}: t = {t}")
         ax.legend(fontsize=7, loc="upper left")
-    save(fig, path)
+    return save(fig, path)
