@@ -85,3 +85,37 @@ def test_compare_bad_arguments(tmp_path, capsys, args, message):
     err = capsys.readouterr().err
     assert message in err
     assert not (tmp_path / "o" / "comparison.csv").exists()
+
+
+def test_compare_on_a_running_dask_scheduler_gives_the_serial_rows(tmp_path, capsys):
+    """--scheduler ADDRESS: the tasks go to a cluster started beforehand (here a local
+    one, as `dask scheduler` + `dask worker` would give), the rows are the serial ones."""
+    from dask.distributed import LocalCluster
+
+    args = ["compare", "--sizes", "2,3", "--trials", "2", "--planners", "greedy,random", "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "serial")]) == 0
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        address = cluster.scheduler_address
+        remote = [*args, "--executor", "dask", "--scheduler", address]
+        assert main([*remote, "--out", str(tmp_path / "remote")]) == 0
+        assert cluster.scheduler.transition_counter > 0  # the work really went there
+    rows = read_rows(tmp_path / "remote" / "comparison.csv")
+    assert keyed(rows) == keyed(read_rows(tmp_path / "serial" / "comparison.csv"))
+    assert len(rows) == 8
+
+
+def test_paper_quick_writes_fig2_and_a_small_fig3(tmp_path, capsys):
+    assert main(["paper", "--quick", "--out", str(tmp_path), "--no-animation"]) == 0
+    for name in ("paper-n4m5", "paper-n5m5", "paper-n6m5"):
+        assert (tmp_path / name / "metrics.csv").exists()
+    assert (tmp_path / "fig2.png").exists()
+    rows = read_rows(tmp_path / "compare" / "comparison.csv")
+    assert sorted({row["size"] for row in rows}) == [2, 3, 4, 5]
+    assert sorted({row["trial"] for row in rows}) == [0, 1, 2]
+    planners = {row["planner"] for row in rows}
+    assert {"greedy", "nlp", "nlp-bounded", "random", "exhaustive"} == planners
+    assert (tmp_path / "compare" / "figures" / "fig3.png").exists()
+    printed = capsys.readouterr().out
+    assert "Fig. 2:" in printed and "Fig. 3:" in printed

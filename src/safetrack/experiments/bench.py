@@ -188,7 +188,9 @@ def bench_greedy_gap(n_problems: int = 200) -> dict:
 
 
 def bench_loop(
-    names=("paper-n4m5", "paper-n5m5", "paper-n6m5"), backend: str = "kinematic"
+    names=("paper-n4m5", "paper-n5m5", "paper-n6m5"),
+    backend: str = "kinematic",
+    steps: int | None = None,
 ) -> list[dict]:
     """The paper's settings: median wall time per loop step (plan / safety / estimate)
     and the headline safety and tracking figures of the run."""
@@ -197,7 +199,7 @@ def bench_loop(
 
     rows = []
     for name in names:
-        result = run_scenario(load_scenario(name, backend=backend))
+        result = run_scenario(load_scenario(name, backend=backend, steps=steps))
         metrics = result.metrics[1:]
         row = {"section": "loop", "scenario": name, "backend": backend, "steps": len(metrics)}
         for part in ("plan_ms", "safety_ms", "estimate_ms"):
@@ -383,7 +385,9 @@ SECTIONS = {
     "nees": lambda quick: bench_nees(2 if quick else 40, 10 if quick else 30),
     "quadrotor": lambda quick: bench_quadrotor(2 if quick else 10),
     "loop-quadrotor": lambda quick: bench_loop(
-        ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5"), "quadrotor"
+        ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5"),
+        "quadrotor",
+        12 if quick else None,
     ),
     "safety": lambda quick: bench_safety(10 if quick else 200, 10 if quick else 30),
     "gps": lambda quick: _gps_section(quick),

@@ -75,7 +75,7 @@ def bench_team_loss(
     death = relay.team["faults"][0]["step"]
     after = relay.metrics[death:]
     d_min = relay.scenario.safety.d_min
-    row = _loss_row("team-n6m5-relay", relay.scenario.network.loss, relay, float("nan"))
+    row = _loss_row("team-n6m5-relay", relay.scenario.network.loss, relay, None)
     row.update(
         section="team_relay",
         death_step=death,
@@ -98,9 +98,7 @@ def _loss_row(name, loss, result, central_err) -> dict:
         "scenario": name,
         "loss": loss,
         "min_lambda2_true": min(m["lambda2_true"] for m in metrics),
-        "min_dist_true": min(m["min_dist_true"] for m in metrics),
-        # Step 1 is planned on the bare prior, as in the centralized run (DESIGN 1).
-        "min_dist_true_from_2": min(m["min_dist_true"] for m in metrics[1:]),
+        "min_dist_true": min(m["min_dist_true"] for m in metrics),  # from step 1
         "max_sq_err_targets_after_10": max(m["sq_err_targets"] for m in result.metrics[10:]),
         "central_max_sq_err_targets_after_10": central_err,
         "max_spread_robots": max(r["belief_spread_robots"] for r in network),
@@ -112,6 +110,8 @@ def _loss_row(name, loss, result, central_err) -> dict:
 
 
 def format_team_row(row: dict) -> str:
+    central = row.get("central_max_sq_err_targets_after_10")
+    central = "" if central is None else f" (centralized {central:.2f})"
     if row["section"] == "team":
         return (
             f"team N={row['N']:<3} {row['transport']:6s} step {row['step_ms']:7.1f} ms "
@@ -122,10 +122,9 @@ def format_team_row(row: dict) -> str:
         )
     line = (
         f"team {row['scenario']:15s} loss {row['loss']:.1f}: min true lambda2 "
-        f"{row['min_lambda2_true']:.4f}, min true distance {row['min_dist_true']:.2f} m "
-        f"(from step 2: {row['min_dist_true_from_2']:.2f} m), max "
-        f"target sq. error after step 10 {row['max_sq_err_targets_after_10']:.2f} m^2 "
-        f"(centralized {row['central_max_sq_err_targets_after_10']:.2f}); belief spread max "
+        f"{row['min_lambda2_true']:.4f}, min true distance from step 1 "
+        f"{row['min_dist_true']:.2f} m, max target sq. error after step 10 "
+        f"{row['max_sq_err_targets_after_10']:.2f} m^2{central}; belief spread max "
         f"robots {row['max_spread_robots']:.2f} m, targets {row['max_spread_targets']:.2f} m "
         f"(median {row['median_spread_targets']:.2f}); dropped {row['dropped']} of "
         f"{row['dropped'] + row['delivered']}"

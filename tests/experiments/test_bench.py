@@ -1,0 +1,39 @@
+"""`safetrack bench --quick`: every section runs and prints its rows; the figures it
+prints are the ones its JSON holds, and they are of the right kind."""
+
+import json
+
+import numpy as np
+
+from safetrack.cli import main
+from safetrack.experiments.bench import SECTIONS
+
+
+def test_every_bench_section_runs_quickly(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--quick", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    rows = json.loads(out.read_text())
+    sections = {row["section"] for row in rows}
+    expected = {
+        "greedy", "qp", "step", "greedy_gap", "loop", "nees", "quadrotor", "safety",
+        "gps-first-step", "gps-episodes", "team", "team_loss", "team_relay",
+    }  # fmt: skip
+    assert sections == expected
+    assert len(SECTIONS) == 12  # loop-quadrotor prints "loop" rows with backend quadrotor
+    by = lambda name: [row for row in rows if row["section"] == name]  # noqa: E731
+    assert {row["backend"] for row in by("loop")} == {"kinematic", "quadrotor"}
+    greedy = by("greedy")[0]
+    assert 0 < greedy["batched"]["median_ms"] < greedy["one_at_a_time"]["median_ms"]
+    assert f"batched {greedy['batched']['median_ms']:10.3f} ms" in printed
+    gap = by("greedy_gap")[0]
+    assert 1.0 <= gap["mean_ratio"] <= gap["worst_ratio"] < 1.2
+    for row in by("loop"):
+        assert row["min_lambda2_true"] > 0 and row["fallbacks"] == 0
+    for row in by("quadrotor"):
+        assert row["real_time_factor"] > 0 and np.isfinite(row["wall_s"])
+    before, after = by("gps-first-step")
+    assert not before["sense_before_moving"] and after["sense_before_moving"]
+    assert before["min_dist_true_step1"] < after["min_dist_true_step1"]
+    assert {row["transport"] for row in by("team")} == {"memory", "zenoh"}
+    assert len(printed.strip().splitlines()) >= len(rows)
