@@ -36,7 +36,10 @@ def test_plan_prints_the_documented_json(capsys, tmp_path):
         "trace_targets",
         "evaluations",
         "time_ms",
+        "startup_ms",
     } <= set(result)
+    # The decision's time excludes loading the compiled kernels (measured in startup_ms).
+    assert 0 < result["time_ms"] and 0 < result["startup_ms"]
     assert result["planner"] == "greedy"
     assert result["objective"] == pytest.approx(expected["objective"], rel=1e-9)
     assert result["evaluations"] == 2 * 9
@@ -75,8 +78,16 @@ BAD = [
     (("model", "relative", "std0"), 0.0, "model.relative.std0: Input should be greater than 0"),
     (("robots", "cov"), [[1.0, 0.0], [0.0, 1.0]], "robots.cov: must have shape (4, 4)"),
     (("robots", "mean"), [[0.0, 1.0, 2.0]], "robots.mean: must be a non-empty list of [x, y]"),
-    (("targets", "cov"), [[[1.0, 2.0], [2.0, 1.0]]] * 3, "targets.cov: must be positive definite"),
-    (("targets", "cov"), [[[1.0, 0.5], [0.0, 1.0]]] * 3, "targets.cov: must be symmetric"),
+    (
+        ("targets", "cov"),
+        [[[1.0, 0.0], [0.0, 1.0]], [[1.0, 2.0], [2.0, 1.0]], [[1.0, 0.0], [0.0, 1.0]]],
+        "targets.cov: target 1's covariance must be positive definite",
+    ),
+    (
+        ("targets", "cov"),
+        [[[1.0, 0.5], [0.0, 1.0]]] * 3,
+        "targets.cov: target 0's covariance must be symmetric",
+    ),
     (
         ("planner", "candidates", "headings"),
         0,

@@ -84,7 +84,23 @@ def mutate(path, value):
 BAD = [
     ("yaml", "robots: [unclosed", "not valid YAML"),
     ("not-a-mapping", "- 1\n- 2\n", "a scenario must be a mapping"),
-    ("unknown-key", mutate(("safety", "dmin"), 3.0), "safety.dmin: unknown key"),
+    (
+        "unknown-key",
+        mutate(("safety", "dmin"), 3.0),
+        "safety.dmin: unknown key; did you mean d_min?",
+    ),
+    ("unknown-top-key", mutate(("stpes",), 3), "stpes: unknown key; did you mean steps?"),
+    (
+        "unknown-key-in-a-layout",
+        mutate(("targets", "initial"), {"layout": "circle", "cout": 3}),
+        "targets.initial.cout: unknown key; did you mean count?",
+    ),
+    (
+        "unknown-key-in-a-list",
+        mutate(("gps",), {"outages": [{"robots": [0], "form": 1, "to": 2}]}),
+        "gps.outages.0.form: unknown key; did you mean from?",
+    ),
+    ("unknown-key-far-from-any", mutate(("safety", "zzz"), 3.0), "safety.zzz: unknown key\n"),
     ("wrong-type", mutate(("steps",), "fifty"), "steps: Input should be a valid integer"),
     ("negative-steps", mutate(("steps",), -5), "steps: Input should be greater than or equal to 1"),
     (

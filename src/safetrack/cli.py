@@ -18,7 +18,7 @@ from safetrack.errors import InputError
 
 
 def _plan(args: argparse.Namespace) -> int:
-    from safetrack.planning import get_planner, load_problem
+    from safetrack.planning import get_planner, load_problem, warm_up
 
     problem = load_problem(args.problem)
     if args.planner is not None:
@@ -28,12 +28,15 @@ def _plan(args: argparse.Namespace) -> int:
             PlannerConfig, {**problem.planner.model_dump(), "kind": args.planner}, "--planner"
         )
         problem = type(problem)(**{**problem.__dict__, "planner": config})
-    result = get_planner(problem.planner).plan(problem, np.random.default_rng(problem.seed))
+    planner = get_planner(problem.planner)
+    # time_ms is the decision's; loading the compiled kernels is the process's start-up.
+    startup_ms = warm_up(problem)
+    result = planner.plan(problem, np.random.default_rng(problem.seed))
     if args.figure:
         from safetrack.viz.plots import plot_plan
 
         plot_plan(problem, result, args.figure)
-    print(json.dumps(result.to_json(), indent=1))
+    print(json.dumps({**result.to_json(), "startup_ms": startup_ms}, indent=1))
     return 0
 
 

@@ -9,7 +9,9 @@ positive definite are rejected with a message that names the field.
 
 from __future__ import annotations
 
+import difflib
 import json
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -446,7 +448,12 @@ class TargetSnapshot(Strict):
     def _cov(cls, cov: list[list[list[float]]], info: Any) -> list[list[list[float]]]:
         if "mean" in info.data:
             m, d = len(info.data["mean"]), len(info.data["mean"][0])
-            check_spd(as_matrix(cov, (m, d, d)))
+            blocks = as_matrix(cov, (m, d, d))
+            for j, block in enumerate(blocks):
+                try:
+                    check_spd(block)
+                except ValueError as error:
+                    raise ValueError(f"target {j}'s covariance {error}") from None
         return cov
 
 
@@ -465,19 +472,55 @@ class ProblemFile(Strict):
 # loading and error messages
 
 
-def describe_validation_error(error: ValidationError) -> str:
-    """One line: the first error's field path and message (and how many more there are)."""
-    errors = error.errors()
+def describe_validation_error(error: ValidationError, schema: type[BaseModel] | None = None) -> str:
+    """One line: the first error's field path and message (and how many more there are);
+    an unknown key of ``schema`` (or a block inside it) names the closest known key."""
+    # A mistyped key also makes its right spelling "missing": report the unknown one.
+    errors = sorted(error.errors(), key=lambda e: e["type"] != "extra_forbidden")
     first = errors[0]
     loc = [part for part in first["loc"] if part not in _UNION_TAGS]
     where = ".".join(str(part) for part in loc) or "(top level)"
     message = first["msg"].removeprefix("Value error, ")
     if first["type"] == "extra_forbidden":
         message = "unknown key"
+        known = _known_keys(schema, loc[:-1]) if schema is not None else []
+        close = difflib.get_close_matches(str(loc[-1]), known, n=1, cutoff=0.6)
+        if close:
+            message += f"; did you mean {close[0]}?"
     elif first["type"] == "missing":
         message = "missing required key"
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
     return f"{where}: {message}{more}"
+
+
+def _known_keys(schema: type[BaseModel], path: list) -> list[str]:
+    """The keys the block at ``path`` inside ``schema`` accepts (empty if unknown)."""
+    current: Any = schema
+    for part in path:
+        if isinstance(part, int):
+            continue  # an index into a list: the schema of its items is found below
+        model = _model_in(current)
+        field = model.model_fields.get(part) if model else None
+        if field is None:
+            field = next((f for f in model.model_fields.values() if f.alias == part), None)
+        if field is None:
+            return []
+        current = field.annotation
+    model = _model_in(current)
+    if model is None:
+        return []
+    return [field.alias or name for name, field in model.model_fields.items()]
+
+
+def _model_in(annotation: Any) -> type[BaseModel] | None:
+    """The first schema class inside a type annotation (list[X], X | None, Annotated...)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for argument in typing.get_args(annotation):
+        found = _model_in(argument)
+        if found is not None:
+            return found
+    return None
 
 
 def validate(schema: type[Strict], data: Any, source: str) -> Any:
@@ -485,7 +528,7 @@ def validate(schema: type[Strict], data: Any, source: str) -> Any:
     try:
         return schema.model_validate(data)
     except ValidationError as error:
-        raise InputError(f"{source}: {describe_validation_error(error)}") from None
+        raise InputError(f"{source}: {describe_validation_error(error, schema)}") from None
 
 
 def read_json(path: str | Path) -> Any:
@@ -552,6 +595,18 @@ _NESTED_OVERRIDES = {
 }
 
 
+def _override_flag(loc: tuple, overrides: dict) -> tuple[str, Any] | None:
+    """(flag, value) of the command-line override (``--steps``) whose value an error's
+    location names, if the value came from one."""
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        path = _NESTED_OVERRIDES.get(key, (key,))
+        if tuple(loc[: len(path)]) == tuple(path):
+            return f"--{key}", value
+    return None
+
+
 def load_scenario(source: str | Path, **overrides: Any) -> Scenario:
     """A validated scenario from a built-in name or a YAML file, with overrides applied
     first: top-level keys (``seed``, ``steps``, ``backend``) and ``planner`` (a planner
@@ -568,12 +623,20 @@ def load_scenario(source: str | Path, **overrides: Any) -> Scenario:
             data[block] = {**(data.get(block) or {}), field: value}
         else:
             data[key] = value
-    scenario = validate(Scenario, data, where)
+    try:
+        scenario = Scenario.model_validate(data)
+    except ValidationError as error:
+        text = describe_validation_error(error, Scenario)
+        flag = _override_flag(error.errors()[0]["loc"], overrides)
+        if flag is not None:  # the value came from the command line: name the flag
+            text = f"{flag[0]}: {text.split(': ', 1)[1]} (got {flag[1]})"
+        raise InputError(text if flag else f"{where}: {text}") from None
     try:
         check_scenario(scenario, where)
     except InputError as error:
         if overrides.get("steps") is not None and "beyond steps" in str(error):
-            raise InputError(f"{error} (steps set by --steps)") from None
+            text = str(error).removeprefix(f"{where}: ")
+            raise InputError(f"--steps: {text} ({where})") from None
         raise
     return scenario
 

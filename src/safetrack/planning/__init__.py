@@ -31,6 +31,31 @@ def load_problem(source: str | Path | dict) -> PlanningProblem:
         raise InputError(f"{name}: {error}") from None
 
 
+def warm_up(problem: PlanningProblem) -> float:
+    """Load the compiled kernels that planning ``problem`` uses, by a greedy plan of a
+    two-robot, one-target copy of it (same model and candidates, so the same kernel
+    signatures); returns its wall time in ms: the start-up a first plan in a process
+    would otherwise count as its own."""
+    import time
+
+    import numpy as np
+
+    from safetrack.estimation.belief import Belief
+
+    start = time.perf_counter()
+    d = problem.model.target_motion.dim
+    tiny = Belief(
+        robot_mean=np.array([[0.0, 0.0], [3.0, 0.0]]),
+        robot_cov=np.eye(4),
+        target_mean=np.ones((1, d)),
+        target_cov=np.eye(d)[None],
+    )
+    config = problem.planner.model_copy(update={"kind": "greedy"})
+    copy = PlanningProblem(tiny, problem.model, config, problem.candidates, problem.seed)
+    get_planner(config).plan(copy, np.random.default_rng(0))
+    return 1e3 * (time.perf_counter() - start)
+
+
 def get_planner(config: PlannerConfig, **options) -> Planner:
     """The planner ``config.kind``, configured by ``config``."""
     import importlib
@@ -49,4 +74,5 @@ __all__ = [
     "get_planner",
     "load_problem",
     "planner_names",
+    "warm_up",
 ]
