@@ -3,7 +3,7 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 PIP     := $(PY) -m pip install --quiet --disable-pip-version-check
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint mutation clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -21,5 +21,12 @@ lint: $(PY)
 	$(VENV)/bin/ruff check src tests
 	$(VENV)/bin/ruff format --check src tests
 
+# Mutation testing of the core modules ([tool.mutmut] in pyproject.toml); not in CI: it
+# takes a while. `mutmut results` lists the survivors, `mutmut show NAME` one of them.
+mutation: $(PY)
+	$(PIP) -e '.[all,dev]' 'mutmut>=3.8'
+	$(VENV)/bin/mutmut run
+	$(VENV)/bin/python -m safetrack.experiments.mutation_scores
+
 clean:
-	rm -rf results .pytest_cache
+	rm -rf results .pytest_cache mutants

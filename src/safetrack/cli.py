@@ -1,4 +1,4 @@
-"""The ``safetrack`` command line (DESIGN section 4).
+"""The ``safetrack`` command line (reference 4).
 
 Exit status: 0 success, 2 bad input (one line on stderr, no traceback), 1 internal error.
 """

@@ -1,7 +1,7 @@
 """Configuration schemas and loading: the one place where user input is validated.
 
-Every block of a scenario file (DESIGN section 3) and of a ``safetrack plan`` problem file
-(DESIGN section 4) is a frozen pydantic model here. Validation is strict: unknown keys,
+Every block of a scenario file (reference 3) and of a ``safetrack plan`` problem file
+(reference 4) is a frozen pydantic model here. Validation is strict: unknown keys,
 wrong types (a string where a number belongs, a float where an integer belongs), NaN or
 infinity, non-positive standard deviations and covariances that are not symmetric
 positive definite are rejected with a message that names the field.
@@ -43,7 +43,7 @@ class Strict(BaseModel):
 
 
 # ---------------------------------------------------------------------------------------
-# model: motion and sensors (DESIGN 2.1-2.3)
+# model: motion and sensors (reference 2.1-2.3)
 
 
 class RelativeNoise(Strict):
@@ -83,7 +83,7 @@ class ModelConfig(Strict):
 
 
 # ---------------------------------------------------------------------------------------
-# planner (DESIGN 2.5-2.6)
+# planner (reference 2.5-2.6)
 
 
 class CandidatesConfig(Strict):
@@ -119,7 +119,7 @@ class PlannerConfig(Strict):
 
 
 # ---------------------------------------------------------------------------------------
-# safety filter (DESIGN 2.7)
+# safety filter (reference 2.7)
 
 
 class SafetyConfig(Strict):
@@ -135,7 +135,7 @@ class SafetyConfig(Strict):
 
 
 # ---------------------------------------------------------------------------------------
-# scenario file (DESIGN section 3)
+# scenario file (reference 3)
 
 
 class LayoutConfig(Strict):
@@ -268,7 +268,7 @@ class QuadrotorConfig(Strict):
 
 
 # ---------------------------------------------------------------------------------------
-# team mode (DESIGN section 7)
+# team mode (reference 7)
 
 
 class TeamConfig(Strict):
@@ -297,7 +297,7 @@ class FailureConfig(Strict):
 
 
 # ---------------------------------------------------------------------------------------
-# GPS-limited operation (DESIGN section 8)
+# GPS-limited operation (reference 8)
 
 
 class GpsWindow(Strict):
@@ -362,7 +362,7 @@ class Scenario(Strict):
     network: NetworkConfig = NetworkConfig()
     failures: list[FailureConfig] = []
     gps: GpsConfig = GpsConfig()
-    # One measurement update at t = 0 before the first plan (DESIGN 1); false plans the
+    # One measurement update at t = 0 before the first plan (reference 1); false plans the
     # first step on the bare prior, as the paper does (kept for ablations).
     sense_before_moving: bool = True
 
@@ -409,7 +409,7 @@ def covariance_from(value: float | list, n: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------
-# `safetrack plan` problem file (DESIGN section 4)
+# `safetrack plan` problem file (reference 4)
 
 
 class RobotSnapshot(Strict):
@@ -698,7 +698,7 @@ def check_scenario(scenario: Scenario, where: str) -> None:
 
 
 def check_team(scenario: Scenario, n: int, fail) -> None:
-    """Team-mode checks across fields (DESIGN 7): failures name existing robots and steps
+    """Team-mode checks across fields (reference 7): failures name existing robots and steps
     of the run, once each, and leave a robot alive; sequential planning is greedy's."""
     killed: set[int] = set()
     for k, failure in enumerate(scenario.failures):
@@ -719,7 +719,7 @@ def check_team(scenario: Scenario, n: int, fail) -> None:
 
 
 def check_gps(scenario: Scenario, n: int, fail) -> None:
-    """GPS windows (DESIGN 8) name robots of the team and lie within the run's steps."""
+    """GPS windows (reference 8) name robots of the team and lie within the run's steps."""
     for block, windows in (("outages", scenario.gps.outages), ("faults", scenario.gps.faults)):
         for k, window in enumerate(windows):
             where = f"gps.{block}.{k}"

@@ -1,4 +1,4 @@
-"""The GPS gate (DESIGN 8): chi-square test of each fix, rejection counts, the reset."""
+"""The GPS gate (reference 8): chi-square test of each fix, rejection counts, the reset."""
 
 import numpy as np
 import pytest

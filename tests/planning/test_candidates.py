@@ -1,4 +1,4 @@
-"""The candidate input set U (DESIGN 2.5), extra rings included."""
+"""The candidate input set U (reference 2.5), extra rings included."""
 
 import numpy as np
 import pytest

@@ -35,7 +35,7 @@ def random_safe_configuration(rng, config: SafetyConfig):
 @pytest.mark.parametrize("kappa", [0.0, 2.0])
 @pytest.mark.parametrize("gamma", [1.0, 0.3])
 def test_safe_now_means_planned_safe(kappa, gamma):
-    """DESIGN 2.7: if xhat(t-1) satisfies the constraints, xhat(t-1) + u does too."""
+    """reference 2.7: if xhat(t-1) satisfies the constraints, xhat(t-1) + u does too."""
     config = SafetyConfig(margin_sigmas=kappa, gamma_collision=gamma)
     safety = SafetyFilter(config, U_MAX)
     rng = np.random.default_rng(int(10 * kappa + 100 * gamma))

@@ -1,4 +1,4 @@
-"""Sense before moving (DESIGN 1) and GPS-limited operation (DESIGN 8) in the closed loop."""
+"""Sense before moving (reference 1) and GPS-limited operation (reference 8) in the closed loop."""
 
 import numpy as np
 import pytest

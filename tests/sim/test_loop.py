@@ -48,7 +48,7 @@ def test_paper_setting_stays_connected(paper_run):
 
 
 def test_paper_setting_keeps_its_distance_from_the_first_step(paper_run):
-    """Sensing before moving (DESIGN 1): no warm-up is excused. On the bare prior
+    """Sensing before moving (reference 1): no warm-up is excused. On the bare prior
     (P_R0 = 25 I) step 1 brought true robots to 1.71 / 2.17 / 2.43 m (d_min = 3)."""
     d_min = paper_run.scenario.safety.d_min
     after = paper_run.metrics[1:]

@@ -9,7 +9,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Belief:
-    """Gaussian belief over robots and targets (DESIGN 2.3, decoupled form).
+    """Gaussian belief over robots and targets (reference 2.3, decoupled form).
 
     robot_mean: (N, 2) m
     robot_cov: (2N, 2N) m^2, full (relative measurements correlate robots)

@@ -1,4 +1,4 @@
-r"""The paper's decoupled EKF (its sections IV-C and IV-D; DESIGN 2.3).
+r"""The paper's decoupled EKF (its sections IV-C and IV-D; reference 2.3).
 
 Two filters share one step:
 
@@ -7,7 +7,7 @@ Two filters share one step:
 - **Targets**: each target on its own (the targets stay mutually independent), updated
   with every robot's measurement of it, linearised at the robots' *posterior* means of the
   same step and treating those positions as known (the paper drops the robot-error term
-  of its eq. 23).
+  of its measurement error, ``eq:measurement_error``).
 
 Every update is in Joseph form, :math:`P^+ = (I - KH) P (I - KH)^T + K R K^T`, which stays
 symmetric positive semi-definite under rounding where the short form :math:`(I - KH) P`

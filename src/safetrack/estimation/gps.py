@@ -1,4 +1,4 @@
-r"""The filter's screen of GPS fixes (DESIGN 8): a chi-square gate with a reset.
+r"""The filter's screen of GPS fixes (reference 8): a chi-square gate with a reset.
 
 Before the update, each fix z_i is tested against the predicted belief: its innovation
 :math:`\nu = z_i - \hat p_i` has covariance :math:`S = P_{ii} + \sigma_{gps}^2 I_2`, and

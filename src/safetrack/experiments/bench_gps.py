@@ -1,4 +1,4 @@
-"""The `gps` section of `safetrack bench` (DESIGN 1 and 8): what sensing before moving
+"""The `gps` section of `safetrack bench` (reference 1 and 8): what sensing before moving
 buys on the paper settings and random episodes, and how gps-denied-n5m5's robots fare
 without a fix, with a spoofed one, with and without the gate."""
 

@@ -1,4 +1,4 @@
-"""Team-mode sections of `safetrack bench` (DESIGN 7): speed and bytes per step over both
+"""Team-mode sections of `safetrack bench` (reference 7): speed and bytes per step over both
 transports, and what message loss and a robot's death cost against the centralized run."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """One step's measurements, and how the world draws them from the true states.
 
-Noise is drawn from R evaluated at the *true* distance (DESIGN 2.2); the estimator later
+Noise is drawn from R evaluated at the *true* distance (reference 2.2); the estimator later
 evaluates h, H and R at its own estimates. Every array is drawn in full, whatever the
 validity masks say, so that the random stream does not depend on which pairs are in range.
 """

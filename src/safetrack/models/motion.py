@@ -1,4 +1,4 @@
-r"""Motion models (DESIGN 2.1).
+r"""Motion models (reference 2.1).
 
 Robots: :math:`p_i(t) = p_i(t-1) + u_i(t-1) + w`, :math:`w \sim N(0, q_r^2 I_2)`
 (the paper's eq. 1 with A = B = G = I; u is the displacement commanded for the step).

@@ -1,4 +1,4 @@
-r"""Sensor models (DESIGN 2.2).
+r"""Sensor models (reference 2.2).
 
 A pair sensor measures an observed body from an observer; every model here depends on the
 two positions only through :math:`\Delta = p_{observed} - p_{observer}`, so the Jacobian

@@ -20,7 +20,7 @@ def planner_names() -> list[str]:
 
 
 def load_problem(source: str | Path | dict) -> PlanningProblem:
-    """A :class:`PlanningProblem` from a problem file (DESIGN 4) or its dict; InputError
+    """A :class:`PlanningProblem` from a problem file (reference 4) or its dict; InputError
     with a one-line message naming the field on bad input."""
     name = "problem" if isinstance(source, dict) else str(source)
     data = source if isinstance(source, dict) else read_json(source)

@@ -73,7 +73,7 @@ class PlanningProblem:
 
 @dataclass(frozen=True)
 class PlanResult:
-    """controls: (N, 2) m per step; objective = f at the controls (DESIGN 2.4)."""
+    """controls: (N, 2) m per step; objective = f at the controls (reference 2.4)."""
 
     planner: str
     controls: np.ndarray

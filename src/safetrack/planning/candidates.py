@@ -1,4 +1,4 @@
-"""Each robot's discrete input set U (DESIGN 2.5)."""
+"""Each robot's discrete input set U (reference 2.5)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The paper's Algorithm 1: greedy control input selection (DESIGN 2.6)."""
+"""The paper's Algorithm 1: greedy control input selection (reference 2.6)."""
 
 from __future__ import annotations
 

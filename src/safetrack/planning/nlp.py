@@ -1,6 +1,6 @@
 r"""The paper's NLP baseline (its section V-B) with Pydrake (extra ``nlp``).
 
-Minimise the objective f of DESIGN 2.4 over continuous inputs :math:`u \in R^{2N}`:
+Minimise the objective f of reference 2.4 over continuous inputs :math:`u \in R^{2N}`:
 
 - ``nlp``: unbounded, the paper's setting;
 - ``nlp-bounded``: :math:`|u_i| \le` the candidate magnitude as Lorentz cones, the fair

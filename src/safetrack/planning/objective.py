@@ -1,4 +1,4 @@
-r"""The planning objective f (DESIGN 2.4), batched over candidate configurations.
+r"""The planning objective f (reference 2.4), batched over candidate configurations.
 
 For hypothetical robot positions :math:`q` (N x 2), the belief's predicted target means
 :math:`m_j` and covariances:
@@ -66,7 +66,7 @@ def _value(array: np.ndarray) -> np.ndarray:
 
 
 class Objective:
-    """f of DESIGN 2.4 for one belief; call :meth:`evaluate` on (K, N, 2) configurations.
+    """f of reference 2.4 for one belief; call :meth:`evaluate` on (K, N, 2) configurations.
 
     Everything that does not depend on the hypothetical robot positions (the predicted
     priors and their inverses) is computed once here.

@@ -1,4 +1,4 @@
-r"""The control-barrier-function QP safety filter (the paper's eq. 14; DESIGN 2.7).
+r"""The control-barrier-function QP safety filter (the paper's QP eq:qp; reference 2.7).
 
 Given the estimated positions :math:`\hat p` (N x 2), the robots' covariance and the
 planner's :math:`u_{des}`, solve with Clarabel
@@ -125,7 +125,7 @@ def _rows(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 class SafetyFilter:
-    """The CBF-QP of DESIGN 2.7 for a team with speed limit ``u_max`` (m per step)."""
+    """The CBF-QP of reference 2.7 for a team with speed limit ``u_max`` (m per step)."""
 
     def __init__(self, config: SafetyConfig, u_max: float):
         self.config = config

@@ -1,4 +1,4 @@
-r"""Algebraic connectivity of the communication graph and its gradient (DESIGN 2.7).
+r"""Algebraic connectivity of the communication graph and its gradient (reference 2.7).
 
 Weighted adjacency of the paper's section IV-B, evaluated at a (possibly inflated)
 distance :math:`d'_{ij} = d_{ij} + m_{ij}`:

@@ -1,4 +1,4 @@
-# GPS-limited operation (DESIGN 8): the paper-n5m5 setting with robots 0 and 1 without
+# GPS-limited operation (reference 8): the paper-n5m5 setting with robots 0 and 1 without
 # a GPS fix in steps 15..35 (they stay localised through their peers' relative
 # measurements) and robot 3's receiver spoofed by 8 m in steps 20..30, which the filter's
 # chi-square gate rejects.

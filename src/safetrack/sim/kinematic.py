@@ -1,4 +1,4 @@
-"""The kinematic robot backend (DESIGN 2.1): p(t) = p(t-1) + u + w, w ~ N(0, q_r^2 I)."""
+"""The kinematic robot backend (reference 2.1): p(t) = p(t-1) + u + w, w ~ N(0, q_r^2 I)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The closed loop (DESIGN section 1): the one place that calls planner, safety filter,
+"""The closed loop (reference 1): the one place that calls planner, safety filter,
 world and estimator.
 
 ::
@@ -39,7 +39,7 @@ class RunResult:
     u_des (T, N, 2), u (T, N, 2), gps_used (T+1, N) which robots' fixes reached the
     filter (row 0: the measurement at t = 0); metrics: T+1 rows (row 0 is the prior).
     posterior0: the belief after the measurement at t = 0, the one the first plan sees
-    (DESIGN 1; the prior itself when ``scenario.sense_before_moving`` is off).
+    (reference 1; the prior itself when ``scenario.sense_before_moving`` is off).
     """
 
     scenario: Scenario
@@ -113,7 +113,7 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
     history = _History()
     row0 = prior_row(belief, world.robot_positions, world.target_positions, comm_range)
     prior, plan_model, used = belief, model, np.zeros(belief.n_robots, dtype=bool)
-    if scenario.sense_before_moving:  # DESIGN 1: measure once before the first plan
+    if scenario.sense_before_moving:  # reference 1: measure once before the first plan
         belief, screened = filter_step(ekf, gate, belief, world.measure(rng))
         row0.update(screened.counts)
         used = screened.used

@@ -1,4 +1,4 @@
-"""Per-step metrics of a run (DESIGN section 4, metrics.csv)."""
+"""Per-step metrics of a run (reference 4, metrics.csv)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Writing a run to its folder (DESIGN section 4): metrics.csv, trajectory.npz,
+"""Writing a run to its folder (reference 4): metrics.csv, trajectory.npz,
 figures/, animation.gif and, last, summary.json. Every file is written to a temporary
 name and renamed when complete, so an interrupted run leaves nothing that looks finished."""
 

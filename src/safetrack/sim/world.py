@@ -50,7 +50,7 @@ class TargetTrajectories:
 
 
 def gps_schedule(gps: GpsConfig, step: int, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Step ``step``'s GPS conditions (DESIGN 8): (N,) bool, which robots' receivers are
+    """Step ``step``'s GPS conditions (reference 8): (N,) bool, which robots' receivers are
     out, and (N, 2) m, the spoofing bias each fix carries."""
     out = np.zeros(n, dtype=bool)
     bias = np.zeros((n, 2))

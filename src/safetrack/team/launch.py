@@ -1,4 +1,4 @@
-"""Team mode's world side (DESIGN 7): the truth, the radio, membership and the clock.
+"""Team mode's world side (reference 7): the truth, the radio, membership and the clock.
 
 One step t, in synchronous sub-rounds (the world and the radio are the clock):
 
@@ -13,7 +13,7 @@ One step t, in synchronous sub-rounds (the world and the radio are the clock):
 Failures kill a robot's node at the start of their step; the world lands it (out of the
 plane: no measurements, no radio) and waits until membership has told every survivor, so
 the step that follows is the same under every transport. metrics.csv is computed over the
-live robots from their own beliefs (DESIGN 7.5); network.csv counts the radio.
+live robots from their own beliefs (reference 7.5); network.csv counts the radio.
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ def run_team(
         row = prior_row(prior, world.robot_positions, world.target_positions, comm_range)
         counts, sub_rounds, start = RadioCounts(), 0, time.perf_counter()
         reports = prior_reports
-        if scenario.sense_before_moving:  # DESIGN 1: every robot measures, then relays
+        if scenario.sense_before_moving:  # reference 1: every robot measures, then relays
             reports, sub_rounds = _estimate_phase(
                 transport, radio, world, alive, 0, rng, counts, scenario, reports
             )
@@ -261,7 +261,7 @@ def report_belief(report) -> Belief:
 
 
 def _metrics_row(t, reports, previous, actions, u, world, alive, comm_range) -> dict:
-    """DESIGN 7.5: errors, traces and NEES are the mean over live robots of each robot's
+    """reference 7.5: errors, traces and NEES are the mean over live robots of each robot's
     own belief; lambda2_est and min_dist_est the minimum over robots; ``planned`` is each
     robot's own estimate of itself plus its own input."""
     live = np.flatnonzero(alive).tolist()

@@ -1,4 +1,4 @@
-"""Every message of team mode, as plain versioned records (DESIGN 7.1).
+"""Every message of team mode, as plain versioned records (reference 7.1).
 
 A record is a frozen dataclass; on the wire it is a msgpack map with its fields by name
 plus ``kind`` (the record's name) and ``v`` (:data:`VERSION`). Field values are only
@@ -31,7 +31,7 @@ Between the world (simulation only) and one robot node, in order each step:
 
 Before the first step :class:`Briefing` (the mission: scenario, the common prior, the
 team), then, unless ``scenario.sense_before_moving`` is off, step 0: items 3 and 4 alone
-(the measurement before the first move, DESIGN 1; the node updates without predicting);
+(the measurement before the first move, reference 1; the node updates without predicting);
 :class:`Lost` whenever membership says a robot is gone (answered by :class:`Ack`);
 :class:`Stop` at the end.
 """
@@ -47,7 +47,7 @@ import numpy as np
 
 from safetrack.errors import SafetrackError
 
-VERSION = 2  # 2: Report carries the GPS screen (DESIGN 8)
+VERSION = 2  # 2: Report carries the GPS screen (reference 8)
 
 
 class MessageError(SafetrackError):
@@ -73,7 +73,7 @@ class Packet:
 class Choice:
     origin: int
     step: int
-    candidate: int  # index into the candidate set of DESIGN 2.5
+    candidate: int  # index into the candidate set of reference 2.5
     u_des: list[float]  # that candidate, m
 
 

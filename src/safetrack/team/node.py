@@ -1,4 +1,4 @@
-"""The robot node: one robot's estimator, planner and safety filter (DESIGN 7.1).
+"""The robot node: one robot's estimator, planner and safety filter (reference 7.1).
 
 Sans-IO, like h11: :meth:`RobotNode.handle` takes one event (a record of
 :mod:`safetrack.team.messages`) and returns the messages it sends in answer. The node
@@ -8,7 +8,7 @@ brought. The same code runs in one process (memory transport, tests) or one proc
 robot (Zenoh). Wall times it reports are measurements, never inputs to a decision.
 
 The estimator, planner and safety filter are the centralized loop's, unchanged: the node
-is the closed loop of DESIGN section 1 cut where information crosses between robots.
+is the closed loop of reference 1 cut where information crosses between robots.
 Beliefs are over the robots the node counts as members (state order = index order); a
 robot lost to membership is marginalised out (its rows and columns dropped: the marginal
 of a Gaussian).
@@ -247,7 +247,7 @@ class RobotNode:
         for o, packet in self.packets.items():
             u[self.members.index(o)] = packet.u
         z = self._measurements()
-        # Step 0 is the measurement before the first move (DESIGN 1): no prediction.
+        # Step 0 is the measurement before the first move (reference 1): no prediction.
         self.belief, screened = filter_step(
             self.estimator, self.gate, self.belief, z, u if self.step > 0 else None
         )

@@ -1,4 +1,4 @@
-"""The emulated radio (simulation only, beside the world; DESIGN 7.1).
+"""The emulated radio (simulation only, beside the world; reference 7.1).
 
 A broadcast of robot i reaches robot j when both are alive, their *true* distance is at
 most the radio range (``safety.comm_range``) and a seeded draw does not drop it

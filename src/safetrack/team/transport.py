@@ -1,5 +1,5 @@
 """Transports move the world's events to the robot nodes and their answers back; they
-decide nothing (DESIGN 7.1). Every transport has the same five calls:
+decide nothing (reference 7.1). Every transport has the same five calls:
 
 - ``start(briefings)``: bring up one node per robot (robot -> :class:`Briefing`);
 - ``exchange(events)``: robot -> event in, robot -> its answer out (None when a robot did

@@ -83,7 +83,7 @@ NO_FIX_COLOR = "tab:orange"
 
 
 def gps_windows(scenario) -> list[tuple[int, int, str, str]]:
-    """(from, to, label, colour) of each GPS outage and fault window (DESIGN 8)."""
+    """(from, to, label, colour) of each GPS outage and fault window (reference 8)."""
     robots = lambda window: ", ".join(map(str, window.robots))  # noqa: E731
     return [
         (w.from_, w.to, f"GPS outage: robots {robots(w)}", "0.6") for w in scenario.gps.outages
