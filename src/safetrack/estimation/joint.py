@@ -4,9 +4,10 @@ One state for the whole problem, :math:`x = (p_1, \dots, p_N, t_1, \dots, t_M)`,
 full covariance, so that robot and target errors are correlated as they really are. A
 robot-target measurement informs both bodies: :math:`H = J\,[-E_{R_i}, E_{T_j}]` (the
 decoupled filter keeps only the target's part and treats the robot as known, the term the
-paper drops from its ``eq:measurement_error``). Updates are, as in :mod:`safetrack.estimation.ekf`, the
-iterated Joseph-form update with a compressed pseudo-measurement; the belief it returns
-carries the marginals the planner and the safety filter read, and the full covariance.
+paper drops from its ``eq:measurement_error``). Updates are, as in
+:mod:`safetrack.estimation.ekf`, the iterated Joseph-form update with a compressed
+pseudo-measurement; the belief it returns carries the marginals the planner and the
+safety filter read, and the full covariance.
 """
 
 from __future__ import annotations
