@@ -117,7 +117,7 @@ def test_relay_scenario_survives_a_death_and_loss(tmp_path):
         ({"team": {"estimation": "gossip"}}, [], "team.estimation"),
         ({"team": {"planning": "parallel"}}, [], "team.planning"),
         ({"network": {"loss": 1.0}}, [], "network.loss"),
-        ({}, ["--loss", "-0.1"], "network.loss"),
+        ({}, ["--loss", "-0.1"], "--loss: Input should be greater than or equal to 0 (got -0.1)"),
         ({"failures": [{"robot": 4, "step": 3}]}, [], "failures.0.robot: no robot 4"),
         ({"failures": [{"robot": 1, "step": 99}]}, [], "failures.0.step: 99 is beyond steps"),
         (
