@@ -26,7 +26,7 @@ lint: $(PY)
 mutation: $(PY)
 	$(PIP) -e '.[all,dev]' 'mutmut>=3.8'
 	$(VENV)/bin/mutmut run
-	$(VENV)/bin/python -m safetrack.experiments.mutation_scores
+	$(PY) tools/mutation_scores.py
 
 clean:
 	rm -rf results .pytest_cache mutants

@@ -18,6 +18,7 @@ MODEL_VARIANTS = {
     "bearing_only_targets": ModelConfig(target_sensor="bearing_only"),
     "sensing_range_and_no_gps": ModelConfig(sensing_range=6.0, gps_denied=[0]),
     "position_independent_robot_block": ModelConfig(relative={"std0": 0.5, "alpha": 0.0}),
+    "gps_std_2": ModelConfig(gps_std=2.0),  # R = 4 I: a GPS variance that is not 1
 }
 
 
@@ -51,6 +52,7 @@ def random_problem(
     model: ModelConfig | None = None,
     isotropic: bool = False,
     include_zero: bool = True,
+    weights: tuple[float, float] = (1.0, 1.0),
 ) -> PlanningProblem:
     model = model or ModelConfig()
     d = 4 if model.target_model == "constant_velocity" else 2
@@ -59,6 +61,7 @@ def random_problem(
         candidates=CandidatesConfig(
             magnitude=magnitude, headings=headings, include_zero=include_zero
         ),
+        weights={"robots": weights[0], "targets": weights[1]},
     )
     belief = random_belief(rng, n, m, d)
     if isotropic:  # P_R = A (x) I2: the planner's N x N reduction of the robot block applies

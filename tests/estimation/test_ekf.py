@@ -33,6 +33,14 @@ def test_gps_update_hand_values():
     np.testing.assert_allclose(P, 0.5 * np.eye(2), rtol=1e-12)
 
 
+def test_gps_update_hand_values_with_a_gps_variance_of_4():
+    # prior N((0, 0), I), z = (5, 0), R = 4 I: K = 1 / 5, P = 4 / 5 I
+    model = SystemModel.from_config(ModelConfig(gps_std=2.0))
+    x, P = update_robots(np.zeros((1, 2)), np.eye(2), measurements(1, 0, gps=[[5, 0]]), model)
+    np.testing.assert_allclose(x, [[1.0, 0.0]], rtol=1e-12)
+    np.testing.assert_allclose(P, 0.8 * np.eye(2), rtol=1e-12)
+
+
 def test_relative_update_hand_values():
     # Robot 0 at (0, 0) sees robot 1 at (4, 0): R = (0.09 + 0.01 * 16) I = 0.25 I,
     # H = [-I, I], S = 2.25 I, K = [-I; I] / 2.25, innovation (0.5, 0.5).

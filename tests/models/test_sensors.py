@@ -50,6 +50,15 @@ def test_information_is_HT_Rinv_H(name):
 
 
 @pytest.mark.parametrize("name", SENSORS)
+def test_information_is_even_in_the_offset(name):
+    """info(-Delta) = info(Delta): the planner counts a pair's two ordered measurements as
+    twice one (planning/objective.py relies on it)."""
+    sensor = make_pair_sensor(name, ModelConfig())
+    delta = np.random.default_rng(1).normal(0, 4, (50, 2))
+    np.testing.assert_allclose(sensor.information(-delta), sensor.information(delta), rtol=1e-14)
+
+
+@pytest.mark.parametrize("name", SENSORS)
 def test_jacobian_matches_central_differences_unsoftened(name):
     # With s = 0 the Jacobian is the exact derivative of h.
     sensor = make_pair_sensor(name, ModelConfig(softening=0.0))

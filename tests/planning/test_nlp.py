@@ -91,3 +91,17 @@ def test_nlp_result_reports_the_shared_objective():
     f = problem.objective()((problem.belief.robot_mean + result.controls)[None])[0]
     assert result.objective == pytest.approx(f, rel=1e-12)
     assert result.evaluations > 0 and result.time_ms > 0
+
+
+def test_nlp_with_a_finite_sensing_range():
+    """The automatic-differentiation objective masks out-of-range pairs by their values:
+    its f equals the float objective's at the solver's answer."""
+    from safetrack.config import ModelConfig
+
+    model = ModelConfig(sensing_range=4.0)
+    problem = random_problem(np.random.default_rng(5), 3, 3, model=model)
+    result = plan(problem, "nlp-bounded")
+    f = problem.objective()((problem.belief.robot_mean + result.controls)[None])[0]
+    assert result.status is PlanStatus.SOLVED
+    assert result.objective == pytest.approx(f, rel=1e-12)
+    assert result.objective < problem.objective()(problem.belief.robot_mean[None])[0]

@@ -66,6 +66,7 @@ GREEDY_VARIANTS = [
     ("sensing_range_and_no_gps", {"isotropic": True}),
     ("default", {"include_zero": False}),
     ("default", {"isotropic": True, "headings": 16}),
+    ("default", {"weights": (0.3, 2.0)}),
 ]
 
 
@@ -83,6 +84,64 @@ def test_batched_and_one_at_a_time_greedy_decide_the_same(name, options):
         assert batched.objective == pytest.approx(baseline.objective, rel=1e-12)
         assert batched.trace_robots == pytest.approx(baseline.trace_robots, rel=1e-12)
         assert batched.trace_targets == pytest.approx(baseline.trace_targets, rel=1e-12)
+        n, c = problem.belief.n_robots, problem.candidates.shape[0]
+        assert batched.evaluations == baseline.evaluations == n * c
+        assert batched.planner == baseline.planner == "greedy"
+
+
+def test_a_tie_goes_to_the_first_candidate():
+    """One robot on a target with an isotropic prior: candidates (1, 0) and (-1, 0) give
+    the same f exactly; both forms of greedy keep the first."""
+    problem = random_problem(np.random.default_rng(0), 1, 1, headings=2, include_zero=False)
+    belief = problem.belief
+    belief = type(belief)(np.zeros((1, 2)), np.eye(2), np.zeros((1, 2)), 5 * np.eye(2)[None])
+    problem = type(problem)(**{**problem.__dict__, "belief": belief})
+    f = problem.objective()(problem.candidates[:, None, :])
+    assert f[0] == f[1]  # the premise: an exact tie
+    for batched in (True, False):
+        result = get_planner(problem.planner, batched=batched).plan(
+            problem, np.random.default_rng(0)
+        )
+        np.testing.assert_array_equal(result.controls, problem.candidates[:1])
+
+
+def greedy_from(problem, forced: dict, last: int):
+    """Algorithm 1 written out with the objective: robot i < its round at its choice,
+    robots after it at their estimates; forced rounds apply their candidate."""
+    U, xhat = problem.candidates, problem.belief.robot_mean
+    f = problem.objective()
+    q, chosen = xhat.copy(), []
+    for i in range(last + 1):
+        if i in forced:
+            k = forced[i]
+        else:
+            trial = np.repeat(q[None], len(U), axis=0)
+            trial[:, i] = xhat[i] + U
+            k = int(np.argmin(f(trial)))  # argmin: the first of equal values
+        chosen.append(k)
+        q[i] = xhat[i] + U[k]
+    return np.array(chosen), q
+
+
+@pytest.mark.parametrize("name", ["default", "sensing_range_and_no_gps", "gps_std_2"])
+def test_rounds_with_fixed_choices_and_an_early_stop(name):
+    """GreedyPlanner.rounds (team mode's distributed greedy): rounds given from elsewhere
+    are applied, later rounds respond to them, ``last`` stops early; f is the objective's
+    at the configuration reached."""
+    planner = GreedyPlanner(random_problem(np.random.default_rng(0), 1, 1).planner)
+    for seed in range(4):
+        problem = random_problem(np.random.default_rng(seed), 5, 3, model=MODEL_VARIANTS[name])
+        full, _ = planner.rounds(problem)
+        same, values = planner.rounds(problem, fixed={0: int(full[0]), 1: int(full[1])})
+        np.testing.assert_array_equal(same, full)
+        other = (int(full[0]) + 3) % len(problem.candidates)  # not greedy's choice
+        for fixed, last in (({0: other}, 4), ({0: other, 2: 1}, 3), ({}, 2)):
+            chosen, values = planner.rounds(problem, fixed=fixed, last=last)
+            expected, q = greedy_from(problem, fixed, last)
+            np.testing.assert_array_equal(chosen, expected)
+            f = problem.objective().evaluate(q[None])
+            assert values.total[0] == pytest.approx(f.total[0], rel=1e-12)
+            assert values.trace_robots[0] == pytest.approx(f.trace_robots[0], rel=1e-12)
 
 
 def greedy_and_exhaustive(n_problems=200):

@@ -1,5 +1,7 @@
 """The CBF-QP safety filter: the exact discrete-time guarantee, recovery, fallbacks."""
 
+import time
+
 import numpy as np
 import pytest
 from problems import random_spd
@@ -137,6 +139,7 @@ def test_disconnected_pessimistic_graph_recovers_on_the_nominal_one():
         U_MAX,
     )
     np.testing.assert_allclose(result.u.ravel() / result.scale, expected, atol=1e-6)
+    assert result.active == ("connectivity",)
     # lambda_2 is below eps here: the row pulls the pair together against u_des.
     assert result.u[0, 0] > 0.1 and result.u[1, 0] < -0.1
     before = algebraic_connectivity(positions, config.comm_range)
@@ -144,13 +147,126 @@ def test_disconnected_pessimistic_graph_recovers_on_the_nominal_one():
 
 
 def test_disconnected_team_draws_the_closest_pair_together():
-    safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), U_MAX)
+    """The reconnect row of the module docstring, -d/dt |p_i - p_j|^2 >= -gamma ((0.8 r_c)^2
+    - |p_i - p_j|^2) on the closest pair of different components, solved independently."""
+    from safetrack.safety.cbf import RECONNECT_FRACTION
+
+    config = SafetyConfig(margin_sigmas=0.0)
+    safety = SafetyFilter(config, U_MAX)
     positions = np.array([[0.0, 0.0], [4.0, 0.0], [20.0, 0.0], [24.0, 0.0]])
-    result = safety.filter(positions, 0.01 * np.eye(8), np.zeros((4, 2)))
+    u_des = np.array([[0.0, 0.5], [0.0, 0.5], [0.0, 0.5], [0.0, 0.5]])
+    result = safety.filter(positions, 0.01 * np.eye(8), u_des)
     assert result.mode is ConnectivityMode.RECONNECT
-    assert "reconnect(1,2)" in result.active
+    assert result.active[0] == "reconnect(1,2)" and result.scale == 1.0
     gap = lambda p: p[2, 0] - p[1, 0]  # noqa: E731
     assert gap(positions + result.u) < gap(positions) - 1.0
+    # Infeasible within u_max (the pair is 16 m apart): the exact-penalty QP with the
+    # row's slack, solved independently.
+    from safetrack.safety.cbf import SLACK_PENALTY
+
+    d = positions[1] - positions[2]
+    a = np.zeros((4, 2))
+    a[1], a[2] = -2 * d, 2 * d
+    norm = np.linalg.norm(a)
+    bound = -config.gamma_connectivity * ((RECONNECT_FRACTION * config.comm_range) ** 2 - d @ d)
+    a, bound = a.ravel() / norm, bound / norm
+    expected = slsqp(
+        lambda x: 0.5 * np.sum((x[:8] - u_des.ravel()) ** 2) / SLACK_PENALTY + x[8],
+        np.r_[np.zeros(8), 10.0],
+        [lambda x: a @ x[:8] + x[8] - bound, lambda x: x[8:]],
+        True,
+        4,
+        U_MAX,
+    )
+    assert result.status is QPStatus.RELAXED
+    np.testing.assert_allclose(result.u[1:3].ravel(), expected[2:6], atol=1e-6)
+    # Robots outside the row keep their desired inputs (SLSQP's scaled objective is too
+    # flat to pin them tighter than 1e-4, so they are checked against u_des).
+    np.testing.assert_allclose(result.u[[0, 3]], u_des[[0, 3]], atol=1e-6)
+    assert result.lambda2 == pytest.approx(
+        algebraic_connectivity(positions + result.u, config.comm_range), abs=1e-15
+    )
+
+
+def test_the_papers_cubic_collision_row():
+    """collision_form: paper: (p_i - p_j)^T (u_i - u_j) + h^3 / 2 >= 0 (the paper's
+    eq:qp_collision_avoid with the margin), solved independently on a pair that binds."""
+    config = SafetyConfig(margin_sigmas=0.0, collision_form="paper")
+    safety = SafetyFilter(config, U_MAX)
+    positions = np.array([[0.0, 0.0], [3.05, 0.0]])  # h = 3.05^2 - 9 = 0.3025
+    u_des = np.array([[0.8, 0.0], [-0.8, 0.0]])  # straight at each other
+    result = safety.filter(positions, 0.01 * np.eye(4), u_des)
+    d = positions[0] - positions[1]
+    h = d @ d - config.d_min**2
+    a = np.r_[d, -d]
+    expected = slsqp(
+        lambda u: 0.5 * np.sum((u - u_des.ravel()) ** 2),
+        np.zeros(4),
+        [lambda u: a @ u + 0.5 * h**3],
+        True,
+        2,
+        U_MAX,
+    )
+    np.testing.assert_allclose(result.u.ravel(), expected, atol=1e-6)
+    assert result.active == ("collision(0,1)",)
+
+
+def test_the_cubic_row_lets_a_far_pair_overshoot_where_the_discrete_one_cannot():
+    """4.5 m apart, both heading in at 0.8 m: h^3 / 2 = 712 lets the paper's row pass
+    them to 2.9 m in one step; the discrete row keeps the planned pair at d_min or more."""
+    positions = np.array([[0.0, 0.0], [4.5, 0.0]])
+    u_des = np.array([[0.8, 0.0], [-0.8, 0.0]])
+    gap = lambda u: np.linalg.norm((positions + u)[0] - (positions + u)[1])  # noqa: E731
+    for form, check in (
+        ("paper", lambda g: g < 3.0 - 0.05),
+        ("discrete", lambda g: g >= 3.0 - 1e-7),
+    ):
+        config = SafetyConfig(margin_sigmas=0.0, collision_form=form)
+        u = SafetyFilter(config, U_MAX).filter(positions, 0.01 * np.eye(4), u_des).u
+        assert check(gap(u)), (form, gap(u))
+
+
+def test_backtracking_takes_the_largest_halving_that_keeps_lambda2():
+    """alpha in 1, 1/2, ..., 2^-10, then 0: the first at which lambda_2(p + alpha u) >=
+    the requirement, found here by brute force for requirements just either side of
+    2^-10 (two robots pulled apart near the edge of r_c)."""
+    from scipy.optimize import brentq
+
+    from safetrack.safety.cbf import BACKTRACKS
+
+    config = SafetyConfig(margin_sigmas=0.0)
+    safety = SafetyFilter(config, U_MAX)
+    required = config.eps
+    edge = brentq(  # the separation at which lambda_2 = eps
+        lambda d: algebraic_connectivity(np.array([[0, 0], [d, 0]]), config.comm_range) - required,
+        5.0,
+        config.comm_range,
+        xtol=1e-14,
+    )
+    u = np.array([[-1.0, 0.0], [1.0, 0.0]])  # apart by 2 m per unit of alpha
+    for fraction, expected in ((1.5, 2.0**-BACKTRACKS), (0.7, 0.0), (40.0, 2.0**-5)):
+        alpha_max = fraction * 2.0**-BACKTRACKS
+        positions = np.array([[0.0, 0.0], [edge - 2 * alpha_max, 0.0]])
+        scale, lambda2 = safety._backtrack(positions, u, 0.0, required)
+        assert scale == expected, fraction
+        planned = positions + scale * u
+        assert lambda2 == pytest.approx(algebraic_connectivity(planned, config.comm_range))
+
+
+def test_coincident_robots_cannot_be_helped_and_are_reported_relaxed():
+    safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), U_MAX)
+    positions = np.array([[0.0, 0.0], [0.0, 0.0], [3.5, 0.0]])  # robots 0, 1 on one spot
+    result = safety.filter(positions, 0.01 * np.eye(6), np.zeros((3, 2)))
+    assert result.status is QPStatus.RELAXED  # the pair's row has no gradient: not posed
+    assert np.all(np.isfinite(result.u))
+
+
+def test_a_single_robot_has_only_its_speed_limit():
+    safety = SafetyFilter(SafetyConfig(), U_MAX)
+    result = safety.filter(np.zeros((1, 2)), np.eye(2), np.array([[3.0, 4.0]]))
+    assert result.mode is ConnectivityMode.NONE and result.status is QPStatus.SOLVED
+    np.testing.assert_allclose(result.u, [[0.6, 0.8]], atol=1e-6)
+    assert result.slack_max == 0.0 and result.scale == 1.0 and result.active == ("speed(0)",)
 
 
 def test_infeasible_rows_are_relaxed_not_fatal():
@@ -197,9 +313,23 @@ def test_a_failed_solve_falls_back_to_zero_input():
 def test_disabled_filter_passes_u_des():
     safety = SafetyFilter(SafetyConfig(enabled=False), U_MAX)
     u_des = np.array([[3.0, 0.0]])
+    start = time.perf_counter()
     result = safety.filter(np.zeros((1, 2)), np.eye(2), u_des)
-    assert result.status is QPStatus.DISABLED
+    wall_ms = 1e3 * (time.perf_counter() - start)
+    assert result.status is QPStatus.DISABLED and result.mode is ConnectivityMode.NONE
     np.testing.assert_array_equal(result.u, u_des)
+    assert result.active == () and np.isnan(result.lambda2)
+    assert result.scale == 1.0 and result.slack_max == 0.0
+    assert 0.0 <= result.time_ms <= wall_ms
+
+
+def test_the_reported_time_is_the_filters_own():
+    safety = SafetyFilter(SafetyConfig(), U_MAX)
+    positions = np.array([[0.0, 0.0], [5.0, 0.0]])
+    start = time.perf_counter()
+    result = safety.filter(positions, 0.01 * np.eye(4), np.zeros((2, 2)))
+    wall_ms = 1e3 * (time.perf_counter() - start)
+    assert 0.0 < result.time_ms <= wall_ms
 
 
 def test_margins_from_the_covariance():

@@ -71,3 +71,20 @@ def test_beta_matches_central_differences(kappa_margin):
                 ) / (2 * h)
         np.testing.assert_allclose(beta, numeric, rtol=1e-5, atol=1e-8)
         checked += 1
+
+
+def test_min_distance_is_the_closest_pair_and_single_robots_are_trivial():
+    from safetrack.safety.connectivity import connectivity, min_distance
+
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 5, 8):
+        positions = rng.uniform(0, 10, (n, 2))
+        brute = min(
+            np.linalg.norm(positions[i] - positions[j]) for i in range(n) for j in range(i + 1, n)
+        )
+        assert min_distance(positions) == pytest.approx(brute, rel=1e-15)
+    one = np.zeros((1, 2))
+    assert min_distance(one) == float("inf")
+    assert algebraic_connectivity(one, 10.0) == 0.0
+    graph = connectivity(one, 10.0)
+    assert graph.lambda2 == 0.0 and graph.beta.shape == (1, 2) and not graph.beta.any()

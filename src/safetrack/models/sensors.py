@@ -44,9 +44,9 @@ class PairSensor(ABC):
     angular: tuple[bool, ...]  # which components are angles (residuals wrapped)
     linear: bool  # h linear in Delta with distance-independent Jacobian
     position_independent: bool = False  # information the same wherever the bodies are
-    # information(-Delta) == information(Delta): true of every model here (each is a
-    # quadratic form in Delta), so a pair's two ordered measurements inform alike.
-    even: bool = True
+    # Every model here has information(-Delta) == information(Delta) (each is a quadratic
+    # form in Delta), so a pair's two ordered measurements inform alike: the planner's pair
+    # weights rely on it (tests/models/test_sensors.py checks it for every sensor).
     # information(Delta) = weight(|Delta|^2) I2 (the planner can then work on N x N blocks).
     isotropic: bool = False
 

@@ -151,10 +151,8 @@ class Objective:
         delta = q - p
         if self.block == 1:  # isotropic: information = w I2, w a function of |delta|^2
             W = 2.0 * sensor.weight(delta[..., 0] ** 2 + delta[..., 1] ** 2)[..., None, None]
-        elif sensor.even:
+        else:  # information(-delta) = information(delta) for every sensor (sensors.py)
             W = 2.0 * sensor.information(delta)
-        else:
-            W = sensor.information(delta) + sensor.information(-delta)
         if self.model.sensing_range is not None:
             in_range = self.model.in_range(_value(delta)).astype(float)
             W = W * in_range[..., None, None]
