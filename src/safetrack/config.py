@@ -265,6 +265,9 @@ class QuadrotorConfig(Strict):
     motor_noise_std: NonNegativeFloat = 5.0  # rad/s per physics step (hover is ~470 rad/s)
     target_max_speed: PositiveFloat = 1.0  # m/s, ground vehicles
     target_max_turn_rate: PositiveFloat = 1.5  # rad/s
+    # rk4: RotorPy's equations by fixed-step RK4 (steps <= the motor time constant);
+    # rk45: RotorPy's own step, scipy's adaptive solve_ivp per physics step (slower).
+    integrator: Literal["rk4", "rk45"] = "rk4"
 
 
 # ---------------------------------------------------------------------------------------

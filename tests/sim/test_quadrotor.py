@@ -69,3 +69,27 @@ def test_short_quadrotor_run_of_each_paper_setting(name, tmp_path):
     assert rows[-1]["sq_err_targets"] < 1e-2 * rows[0]["sq_err_targets"]
     assert rows[-1]["altitude_min"] > 1.5  # climbing to 2 m during the first 2 s
     assert result.backend_metrics["positions_3d"].shape == (4, result.true_robots.shape[1], 3)
+
+
+def test_fixed_step_rk4_follows_rotorpys_adaptive_integrator():
+    """The same drones, controller and noise, integrated by RK4 and by RotorPy's own
+    solve_ivp(RK45): the flights agree to well under a centimetre."""
+    flights = {}
+    for integrator in ("rk4", "rk45"):
+        scenario = load_scenario("paper-n4m5", backend="quadrotor", steps=2)
+        quad = scenario.quadrotor.model_copy(update={"integrator": integrator})
+        result = run_scenario(scenario.model_copy(update={"quadrotor": quad}))
+        flights[integrator] = result.backend_metrics["positions_3d"]
+    assert np.abs(flights["rk4"] - flights["rk45"]).max() < 1e-3
+    assert flights["rk4"][-1, :, 2].min() > 1.0  # and both are flying
+
+
+def test_rk4_integrates_a_linear_ode_to_fourth_order():
+    from safetrack.sim.quadrotor import rk4
+
+    A = np.array([[0.0, 1.0], [-4.0, -0.4]])  # a damped oscillator
+    s0 = np.array([1.0, 0.0])
+    values, vectors = np.linalg.eig(A)
+    exact = (vectors @ np.diag(np.exp(values)) @ np.linalg.inv(vectors)).real @ s0
+    errors = [np.abs(rk4(lambda s: A @ s, s0, 1.0, k) - exact).max() for k in (10, 20)]
+    assert 14 < errors[0] / errors[1] < 18  # halving the step divides the error by ~16

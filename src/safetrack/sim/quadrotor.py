@@ -46,12 +46,38 @@ def min_jerk(s: float) -> tuple[float, float, float]:
     )
 
 
+def rk4(f, s: np.ndarray, t_step: float, substeps: int) -> np.ndarray:
+    """The classical fourth-order Runge-Kutta method for the autonomous ODE s' = f(s) over
+    ``t_step`` in ``substeps`` equal steps."""
+    h = t_step / substeps
+    for _ in range(substeps):
+        k1 = f(s)
+        k2 = f(s + 0.5 * h * k1)
+        k3 = f(s + 0.5 * h * k2)
+        k4 = f(s + h * k3)
+        s = s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return s
+
+
 if Multirotor is not None:
 
     class SeededMultirotor(Multirotor):
-        """RotorPy's Multirotor with its motor-noise draw taken from a Generator."""
+        """RotorPy's Multirotor with its motor-noise draw taken from a Generator and, with
+        ``integrator="rk4"``, its own equations (``Multirotor._s_dot_fn``) integrated by
+        fixed-step RK4 instead of a ``solve_ivp`` call per physics step. The stiffest
+        mode is the motors' first-order lag (tau_m = 5 ms for the Hummingbird); RK4 is
+        stable for steps up to 2.78 tau_m, and steps of at most 2 tau_m are taken (one
+        step, four derivative calls, at 100 Hz). Measured against RotorPy's RK45 on
+        paper-n6m5: `safetrack bench --sections quadrotor`."""
 
-        def __init__(self, params: dict, state: dict, noise_std: float, rng: np.random.Generator):
+        def __init__(
+            self,
+            params: dict,
+            state: dict,
+            noise_std: float,
+            rng: np.random.Generator,
+            integrator: str = "rk4",
+        ):
             super().__init__(
                 {**params, "motor_noise_std": 0.0},
                 initial_state=state,
@@ -59,9 +85,28 @@ if Multirotor is not None:
             )
             self.noise_std = noise_std
             self.rng = rng
+            self.integrator = integrator
 
         def step(self, state, control, t_step):
-            state = super().step(state, control, t_step)
+            if self.integrator == "rk45":  # RotorPy's own step, solve_ivp(RK45)
+                state = super().step(state, control, t_step)
+            else:  # Multirotor.step with the integration by rk4
+                cmd = np.clip(
+                    self.get_cmd_motor_speeds(state, control),
+                    self.rotor_speed_min,
+                    self.rotor_speed_max,
+                )
+                substeps = max(1, int(np.ceil(t_step / (2.0 * self.tau_m) - 1e-9)))
+                s = rk4(
+                    lambda s: self._s_dot_fn(0.0, s, cmd), self._pack_state(state), t_step, substeps
+                )
+                state = self._unpack_state(s)
+                state["q"] = state["q"] / np.linalg.norm(state["q"])
+                if self._enable_ground and self._on_ground(state):
+                    state = self._handle_vehicle_on_ground(state)
+                state["rotor_speeds"] = np.clip(
+                    state["rotor_speeds"], self.rotor_speed_min, self.rotor_speed_max
+                )
             if self.noise_std > 0:
                 noisy = state["rotor_speeds"] + self.rng.normal(
                     0.0, self.noise_std, self.num_rotors
@@ -113,7 +158,9 @@ class QuadrotorRobots:
         """Fly every drone through one planning step towards its start + u (N, 2)."""
         if not self.vehicles:  # made on first use, so that they draw from the run's stream
             self.vehicles = [
-                SeededMultirotor(HUMMINGBIRD, s, self.config.motor_noise_std, rng)
+                SeededMultirotor(
+                    HUMMINGBIRD, s, self.config.motor_noise_std, rng, self.config.integrator
+                )
                 for s in self.states
             ]
         substeps = int(round(self.config.physics_hz * self.dt))
