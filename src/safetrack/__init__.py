@@ -15,7 +15,23 @@ try:
 except PackageNotFoundError:  # running from a source tree that was not installed
     __version__ = "0.0.0"
 
-from safetrack.estimation.belief import Belief  # noqa: E402
-from safetrack.planning import PlanningProblem, PlanResult, get_planner, load_problem  # noqa: E402
+# The public names load on first use (PEP 562): `import safetrack` and every command that
+# does not plan stay free of the planner's compiled kernels (numba) and their start-up.
+_LAZY = {
+    "Belief": "safetrack.estimation.belief",
+    "PlanResult": "safetrack.planning",
+    "PlanningProblem": "safetrack.planning",
+    "get_planner": "safetrack.planning",
+    "load_problem": "safetrack.planning",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'safetrack' has no attribute {name!r}")
+
 
 __all__ = ["Belief", "PlanResult", "PlanningProblem", "get_planner", "load_problem", "__version__"]

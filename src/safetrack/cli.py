@@ -40,6 +40,12 @@ def _plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _serve(args: argparse.Namespace) -> int:
+    from safetrack.service import serve
+
+    return serve(args.key, args.listen)
+
+
 def _progress(quiet: bool, description: str, unit: str):
     """A tqdm bar on a terminal (stderr), none otherwise or with --quiet: returns
     (update(done, total), close)."""
@@ -81,14 +87,24 @@ def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
     from safetrack.sim.output import write_run
 
     out = Path(args.out) if args.out else Path("results") / scenario.name
+    live = observer = None
+    if args.live:  # stream each step to the Foxglove app while the run runs
+        from safetrack.viz.foxglove import Frame, LiveView
+
+        live = LiveView(args.port, network=simulate.__name__ == "run_team", say=_stderr)
+        observer = lambda step: live.publish(Frame(**step))  # noqa: E731
     update, close = _progress(args.quiet, scenario.name, "step")
     try:
         result = simulate(
-            scenario, progress=None if update is None else lambda t: update(t, scenario.steps)
+            scenario,
+            progress=None if update is None else lambda t: update(t, scenario.steps),
+            observer=observer,
         )
     finally:
         close()
-    write_run(result, out, animation=not args.no_animation)
+        if live is not None:
+            live.close()
+    write_run(result, out, animation=not args.no_animation, mcap=args.mcap)
     if not args.quiet:
         summary = json.loads((out / "summary.json").read_text())
         print(
@@ -108,6 +124,16 @@ def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
                 f"lost: {lost or 'none'}"
             )
     return 0
+
+
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def _view(args: argparse.Namespace) -> int:
+    from safetrack.viz.foxglove import replay
+
+    return replay(args.run_dir, args.port, say=_stderr)
 
 
 def _scenarios(args: argparse.Namespace) -> int:
@@ -192,6 +218,13 @@ def _simulation_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, help="override the number of steps")
     parser.add_argument("--no-animation", action="store_true", help="skip animation.gif")
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
+    parser.add_argument(
+        "--mcap", action="store_true", help="also write run.mcap (Foxglove; extra viz)"
+    )
+    parser.add_argument(
+        "--live", action="store_true", help="stream to the Foxglove app while running"
+    )
+    parser.add_argument("--port", type=int, default=8765, help="--live's WebSocket port [8765]")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -301,6 +334,30 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true", help="small sizes, few repeats")
     bench.add_argument("--out", metavar="JSON", help="also write the rows to this file")
     bench.set_defaults(handler=_bench)
+
+    view = commands.add_parser(
+        "view",
+        help="replay a run's run.mcap to the Foxglove app over its WebSocket server",
+        description="Serve RUN_DIR/run.mcap (write it with --mcap) on the Foxglove WebSocket "
+        "server at the scenario's pace, over and over, and print the app's URL; Ctrl-C stops.",
+    )
+    view.add_argument("run_dir", metavar="RUN_DIR", help="a run's output folder")
+    view.add_argument("--port", type=int, default=8765, help="WebSocket port [8765]; 0: any")
+    view.set_defaults(handler=_view)
+
+    from safetrack.service import DEFAULT_KEY, DEFAULT_LISTEN
+
+    serve = commands.add_parser(
+        "serve",
+        help="a warm planning service: a Zenoh queryable answering planning problems",
+        description="Answer planning problems (the JSON `safetrack plan` reads) sent as "
+        "Zenoh queries, with the JSON it prints; Ctrl-C or SIGTERM stops it.",
+    )
+    serve.add_argument("--key", default=DEFAULT_KEY, help=f"key expression [{DEFAULT_KEY}]")
+    serve.add_argument(
+        "--listen", default=DEFAULT_LISTEN, metavar="ENDPOINT", help=f"[{DEFAULT_LISTEN}]"
+    )
+    serve.set_defaults(handler=_serve)
     return parser
 
 

@@ -452,11 +452,14 @@ class TargetSnapshot(Strict):
         if "mean" in info.data:
             m, d = len(info.data["mean"]), len(info.data["mean"][0])
             blocks = as_matrix(cov, (m, d, d))
-            for j, block in enumerate(blocks):
-                try:
-                    check_spd(block)
-                except ValueError as error:
-                    raise ValueError(f"target {j}'s covariance {error}") from None
+            try:
+                check_spd(blocks)  # all at once; the loop below only names the culprit
+            except ValueError:
+                for j, block in enumerate(blocks):
+                    try:
+                        check_spd(block)
+                    except ValueError as error:
+                        raise ValueError(f"target {j}'s covariance {error}") from None
         return cov
 
 

@@ -17,7 +17,7 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
     sections = {row["section"] for row in rows}
     expected = {
         "greedy", "qp", "step", "greedy_gap", "loop", "nees", "quadrotor", "safety",
-        "gps-first-step", "gps-episodes", "team", "team_loss", "team_relay",
+        "gps-first-step", "gps-episodes", "team", "team_loss", "team_relay", "quadrotor_fidelity",
     }  # fmt: skip
     assert sections == expected
     assert len(SECTIONS) == 12  # loop-quadrotor prints "loop" rows with backend quadrotor
@@ -32,6 +32,8 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
         assert row["min_lambda2_true"] > 0 and row["fallbacks"] == 0
     for row in by("quadrotor"):
         assert row["real_time_factor"] > 0 and np.isfinite(row["wall_s"])
+    assert {row["integrator"] for row in by("quadrotor")} == {"rk4", "rk45"}
+    assert by("quadrotor_fidelity")[0]["max_position_difference_m"] < 1e-2
     before, after = by("gps-first-step")
     assert not before["sense_before_moving"] and after["sense_before_moving"]
     assert before["min_dist_true_step1"] < after["min_dist_true_step1"]

@@ -37,6 +37,18 @@ def benchmark_problem(n: int, m: int, headings: int = 8, seed: int = 0) -> Plann
     return PlanningProblem(belief, model, planner, candidate_inputs(planner.candidates))
 
 
+def benchmark_problem_json(n: int, m: int) -> dict:
+    """:func:`benchmark_problem` as the JSON `safetrack plan` and `safetrack serve` read."""
+    problem = benchmark_problem(n, m)
+    b = problem.belief
+    return {
+        "robots": {"mean": b.robot_mean.tolist(), "cov": b.robot_cov.tolist()},
+        "targets": {"mean": b.target_mean.tolist(), "cov": b.target_cov.tolist()},
+        "planner": problem.planner.model_dump(mode="json"),
+        "seed": problem.seed,
+    }
+
+
 def timed(function: Callable[[], object], repeats: int, budget_s: float = 5.0) -> dict:
     """Median and quartiles of ``function``'s wall time in ms over up to ``repeats`` runs
     (fewer if they would exceed ``budget_s``), after one warm-up run."""
@@ -221,28 +233,145 @@ def bench_loop(
     return rows
 
 
-def bench_quadrotor(steps: int = 10) -> list[dict]:
-    """Simulated seconds per wall second of the quadrotor backend (the whole loop)."""
+def bench_quadrotor(steps: int = 10, fidelity_steps: int = 50) -> list[dict]:
+    """Simulated seconds per wall second of the quadrotor backend (the whole loop) with
+    each integrator, and the two integrators' flights compared on paper-n6m5."""
     from safetrack.config import load_scenario
     from safetrack.sim.loop import run_scenario
 
+    def with_integrator(scenario, integrator):
+        quad = scenario.quadrotor.model_copy(update={"integrator": integrator})
+        return scenario.model_copy(update={"quadrotor": quad})
+
     rows = []
     for name in ("paper-n4m5", "paper-n5m5", "paper-n6m5"):
-        scenario = load_scenario(name, backend="quadrotor", steps=steps)
-        start = time.perf_counter()
-        run_scenario(scenario)
-        wall = time.perf_counter() - start
-        rows.append(
-            {
-                "section": "quadrotor",
-                "scenario": name,
-                "simulated_s": steps * scenario.dt,
-                "wall_s": wall,
-                "real_time_factor": steps * scenario.dt / wall,
-                "physics_hz": scenario.quadrotor.physics_hz,
-            }
-        )
+        for integrator in ("rk4", "rk45"):
+            scenario = with_integrator(
+                load_scenario(name, backend="quadrotor", steps=steps), integrator
+            )
+            start = time.perf_counter()
+            run_scenario(scenario)
+            wall = time.perf_counter() - start
+            rows.append(
+                {
+                    "section": "quadrotor",
+                    "scenario": name,
+                    "integrator": integrator,
+                    "simulated_s": steps * scenario.dt,
+                    "wall_s": wall,
+                    "real_time_factor": steps * scenario.dt / wall,
+                    "physics_hz": scenario.quadrotor.physics_hz,
+                }
+            )
+    base = load_scenario("paper-n6m5", backend="quadrotor", steps=fidelity_steps)
+    runs = {i: run_scenario(with_integrator(base, i)) for i in ("rk4", "rk45")}
+    flights = {i: r.backend_metrics["positions_3d"] for i, r in runs.items()}
+    row = {
+        "section": "quadrotor_fidelity",
+        "scenario": base.name,
+        "steps": fidelity_steps,
+        "max_position_difference_m": float(np.abs(flights["rk4"] - flights["rk45"]).max()),
+    }
+    for integrator, result in runs.items():
+        metrics = result.metrics[1:]
+        row[integrator] = {
+            "min_dist_true": min(m["min_dist_true"] for m in metrics),
+            "min_lambda2_true": min(m["lambda2_true"] for m in metrics),
+            "final_sq_err_targets": result.metrics[-1]["sq_err_targets"],
+            "final_sq_err_robots": result.metrics[-1]["sq_err_robots"],
+            "tracking_error_max_m": result.backend_metrics["summary"]["tracking_error_max_m"],
+        }
+    rows.append(row)
     return rows
+
+
+def bench_serve(requests: int = 200) -> list[dict]:
+    """`safetrack serve` in its own process on a free loopback port; a client session
+    here: the median request-reply wall time at N = M = 10 (transport included), and the
+    decision's own time the reply reports."""
+    import subprocess
+    import sys
+
+    import zenoh
+
+    from safetrack.service import request
+    from safetrack.team.zenoh_transport import free_port, session_config
+
+    problem = benchmark_problem_json(10, 10)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    server = subprocess.Popen(
+        [sys.executable, "-m", "safetrack.cli", "serve", "--listen", endpoint, "--key", "bench"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        server.stderr.readline()  # "serving plans ..."
+        session = zenoh.open(session_config(connect=[endpoint]))
+        try:
+            for _ in range(50):  # until the link is up
+                try:
+                    request(session, problem, key="bench", timeout=1.0)
+                    break
+                except TimeoutError:
+                    time.sleep(0.1)
+            walls, decisions = [], []
+            for _ in range(requests):
+                ok, reply, wall_ms = request(session, problem, key="bench")
+                walls.append(wall_ms)
+                decisions.append(reply["time_ms"])
+        finally:
+            session.close()
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+    q25, q50, q75 = np.percentile(walls, [25, 50, 75])
+    return [
+        {
+            "section": "serve",
+            "N": 10,
+            "requests": requests,
+            "median_ms": q50,
+            "q25_ms": q25,
+            "q75_ms": q75,
+            "decision_median_ms": float(np.median(decisions)),
+        }
+    ]
+
+
+def bench_cold_plan(runs: int = 5) -> list[dict]:
+    """`safetrack plan` at N = M = 10 in a fresh process each time: the median wall time a
+    user waits, and what the command reports for the kernels' loading and the decision."""
+    import subprocess
+    import sys
+    import tempfile
+
+    walls, startups, decisions = [], [], []
+    folder = tempfile.TemporaryDirectory()
+    path = Path(folder.name) / "plan-n10m10.json"
+    path.write_text(json.dumps(benchmark_problem_json(10, 10)))
+    for _ in range(runs + 1):  # the first run may compile the kernels: not counted
+        start = time.perf_counter()
+        out = subprocess.run(
+            [sys.executable, "-m", "safetrack.cli", "plan", str(path)],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+        walls.append(time.perf_counter() - start)
+        reply = json.loads(out)
+        startups.append(reply["startup_ms"])
+        decisions.append(reply["time_ms"])
+    folder.cleanup()
+    return [
+        {
+            "section": "cold_plan",
+            "N": 10,
+            "runs": runs,
+            "median_wall_s": float(np.median(walls[1:])),
+            "median_startup_ms": float(np.median(startups[1:])),
+            "median_decision_ms": float(np.median(decisions[1:])),
+        }
+    ]
 
 
 def bench_nees(episodes: int = 40, steps: int = 30) -> list[dict]:
@@ -349,10 +478,35 @@ def format_rows(rows: list[dict]) -> str:
             )
         elif row["section"] == "quadrotor":
             lines.append(
-                f"quadrotor {row['scenario']:11s} {row['simulated_s']:.0f} s simulated in "
-                f"{row['wall_s']:.1f} s: {row['real_time_factor']:.2f} simulated s per wall s "
-                f"(physics {row['physics_hz']} Hz)"
+                f"quadrotor {row['scenario']:11s} {row['integrator']:4s} {row['simulated_s']:.0f} "
+                f"s simulated in {row['wall_s']:.1f} s: {row['real_time_factor']:.2f} simulated "
+                f"s per wall s (physics {row['physics_hz']} Hz)"
             )
+        elif row["section"] == "serve":
+            lines.append(
+                f"serve N={row['N']} request-reply median {row['median_ms']:.2f} ms "
+                f"[{row['q25_ms']:.2f}-{row['q75_ms']:.2f}] over {row['requests']} requests "
+                f"(the decision itself {row['decision_median_ms']:.2f} ms)"
+            )
+        elif row["section"] == "cold_plan":
+            lines.append(
+                f"cold `safetrack plan` N={row['N']}: median wall time of a fresh process "
+                f"{row['median_wall_s']:.3f} s over {row['runs']} runs (kernels' loading "
+                f"{row['median_startup_ms']:.0f} ms, decision {row['median_decision_ms']:.2f} ms)"
+            )
+        elif row["section"] == "quadrotor_fidelity":
+            parts = [
+                f"{i}: min true distance {v['min_dist_true']:.3f} m, min true lambda2 "
+                f"{v['min_lambda2_true']:.4f}, final sq. error targets "
+                f"{v['final_sq_err_targets']:.3f} robots {v['final_sq_err_robots']:.3f} m^2, "
+                f"tracking error max {v['tracking_error_max_m']:.3f} m"
+                for i, v in ((k, row[k]) for k in ("rk4", "rk45"))
+            ]
+            lines.append(
+                f"quadrotor rk4 vs rk45 on {row['scenario']}, {row['steps']} steps: largest "
+                f"difference in true positions {1e3 * row['max_position_difference_m']:.3f} mm"
+            )
+            lines.extend(f"    {part}" for part in parts)
         elif row["section"] == "safety":
             pct = {k: 100 * v / row["steps"] for k, v in row.items() if isinstance(v, int)}
             lines.append(
@@ -383,7 +537,7 @@ SECTIONS = {
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5")
     ),
     "nees": lambda quick: bench_nees(2 if quick else 40, 10 if quick else 30),
-    "quadrotor": lambda quick: bench_quadrotor(2 if quick else 10),
+    "quadrotor": lambda quick: bench_quadrotor(2 if quick else 10, 2 if quick else 50),
     "loop-quadrotor": lambda quick: bench_loop(
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5"),
         "quadrotor",
@@ -391,6 +545,8 @@ SECTIONS = {
     ),
     "safety": lambda quick: bench_safety(10 if quick else 200, 10 if quick else 30),
     "gps": lambda quick: _gps_section(quick),
+    "serve": lambda quick: bench_serve(20 if quick else 200),
+    "cold-plan": lambda quick: bench_cold_plan(2 if quick else 5),
     "team": lambda quick: _team().bench_team((4,) if quick else (4, 6, 10), 4 if quick else 10),
     "team-loss": lambda quick: _team().bench_team_loss(
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5"),

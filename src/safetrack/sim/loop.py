@@ -97,8 +97,14 @@ def initial_belief(
     return Belief(robot_mean, robot_cov, target_mean, covs)
 
 
-def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = None) -> RunResult:
-    """Simulate ``scenario`` for its steps; ``progress(t)`` is called after each step."""
+def run_scenario(
+    scenario: Scenario,
+    progress: Callable[[int], None] | None = None,
+    observer: Callable[[dict], None] | None = None,
+) -> RunResult:
+    """Simulate ``scenario`` for its steps; ``progress(t)`` is called after each step,
+    ``observer(step)`` with the step's :func:`snapshot` at t = 0 and after each step (the
+    live view)."""
     rng = np.random.default_rng(scenario.seed)
     model = SystemModel.from_config(scenario.model, scenario.dt)
     world = World(scenario, model, rng)
@@ -120,6 +126,8 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
         plan_model = planning_model(model, used)
     history.record(world, prior, row0, used)
     posterior0 = belief
+    if observer is not None:
+        observer(snapshot(scenario, 0, world, prior, row0))
 
     for t in range(1, scenario.steps + 1):
         problem = PlanningProblem(belief, plan_model, scenario.planner, candidates, scenario.seed)
@@ -152,10 +160,30 @@ def run_scenario(scenario: Scenario, progress: Callable[[int], None] | None = No
             qp_active=";".join(safe.active),
         )
         history.record(world, belief, row, screened.used, plan.controls, safe.u)
+        if observer is not None:
+            observer(snapshot(scenario, t, world, belief, row, planned))
         if progress is not None:
             progress(t)
     extras = getattr(world.robots, "metrics", lambda: {})()
     return history.result(scenario, extras, posterior0)
+
+
+def snapshot(scenario, t, world, belief, row, planned=None, network=None) -> dict:
+    """One step as a live view shows it (the fields of ``viz.foxglove.Frame``)."""
+    return {
+        "t": t,
+        "time_s": t * scenario.dt,
+        "true_robots": world.robot_positions.copy(),
+        "est_robots": belief.robot_mean,
+        "robot_cov": belief.robot_cov,
+        "true_targets": world.target_positions.copy(),
+        "est_targets": belief.target_positions,
+        "target_cov": belief.target_cov,
+        "planned": planned,
+        "comm_range": scenario.safety.comm_range,
+        "metrics": row,
+        "network": network,
+    }
 
 
 # The arrays of a RunResult, in trajectory.npz's order.

@@ -106,7 +106,9 @@ def metrics_csv(rows: list[dict], known: tuple[str, ...] = COLUMNS) -> str:
     return buffer.getvalue()
 
 
-def write_run(result: RunResult, out: str | Path, animation: bool = True) -> Path:
+def write_run(
+    result: RunResult, out: str | Path, animation: bool = True, mcap: bool = False
+) -> Path:
     from safetrack.viz.plots import plot_fig2, plot_map
 
     out = Path(out)
@@ -144,6 +146,10 @@ def write_run(result: RunResult, out: str | Path, animation: bool = True) -> Pat
         from safetrack.viz.plots import plot_3d
 
         plot_3d(result, out / "figures" / "view3d.png")
+    if mcap:
+        from safetrack.viz.foxglove import write_mcap
+
+        write_mcap(result, out / "run.mcap")
     if animation:
         from safetrack.viz.animation import animate_map
 

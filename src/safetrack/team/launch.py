@@ -57,11 +57,16 @@ _SEVERITY = {s.value: k for k, s in enumerate(QPStatus)}
 
 
 def run_team(
-    scenario: Scenario, progress: Callable[[int], None] | None = None, transport=None
+    scenario: Scenario,
+    progress: Callable[[int], None] | None = None,
+    transport=None,
+    observer: Callable[[dict], None] | None = None,
 ) -> RunResult:
     """Team mode on ``scenario`` (its ``team``, ``network`` and ``failures`` blocks);
     ``progress(t)`` is called after each step. ``transport`` replaces the one
-    ``team.transport`` names (tests record what a node was sent with it)."""
+    ``team.transport`` names (tests record what a node was sent with it); ``observer`` is
+    called as in :func:`safetrack.sim.loop.run_scenario` (the lowest live robot's belief,
+    every live robot's own planned position)."""
     rng = np.random.default_rng(scenario.seed)
     model = SystemModel.from_config(scenario.model, scenario.dt)
     world = World(scenario, model, rng)
@@ -101,6 +106,8 @@ def run_team(
             gps_from=reports,
         )
         posterior0 = report_belief(reports[0])
+        if observer is not None:
+            observer(history.snapshot(scenario, 0))
         for t in range(1, scenario.steps + 1):
             start = time.perf_counter()
             timeouts_before, bytes_before = _transport_counts(transport)
@@ -152,6 +159,8 @@ def run_team(
                 u,
                 actions,
             )
+            if observer is not None:
+                observer(history.snapshot(scenario, t, _planned(previous, u, alive)))
             if progress is not None:
                 progress(t)
     extras = getattr(world.robots, "metrics", lambda: {})()
@@ -287,10 +296,7 @@ def _metrics_row(t, reports, previous, actions, u, world, alive, comm_range) -> 
     row["min_dist_est"] = min(r["min_dist_est"] for r in rows)
     row["lambda2_true"] = algebraic_connectivity(true_robots[live], comm_range)
     row["min_dist_true"] = min_distance(true_robots[live])
-    planned = np.array(
-        [np.asarray(previous[i].robot_mean)[previous[i].members.index(i)] + u[i] for i in live]
-    )
-    row.update(planned_metrics(planned, comm_range))
+    row.update(planned_metrics(_planned(previous, u, alive)[live], comm_range))
     acted = [actions[i] for i in live if actions.get(i) is not None]
     worst = max(acted, key=lambda a: _SEVERITY[a.qp_status]) if acted else None
     row.update(
@@ -304,6 +310,16 @@ def _metrics_row(t, reports, previous, actions, u, world, alive, comm_range) -> 
         qp_active=worst.qp_active if worst else "",
     )
     return row
+
+
+def _planned(previous, u, alive) -> np.ndarray:
+    """(N, 2): each live robot's own estimate of itself when it planned, plus its input
+    (the configuration its safety filter certified for it); NaN for the dead."""
+    planned = np.full(u.shape, np.nan)
+    for i in np.flatnonzero(alive):
+        report = previous[i]
+        planned[i] = np.asarray(report.robot_mean)[report.members.index(i)] + u[i]
+    return planned
 
 
 def _estimates(reports, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -399,6 +415,24 @@ class _TeamHistory:
             self.lists["u"].append(applied)
         self.metrics.append(row)
         self.network.append(network_row)
+
+    def snapshot(self, scenario, t: int, planned=None) -> dict:
+        """The last row as a live view shows it (see safetrack.sim.loop.snapshot)."""
+        last = {k: v[-1] for k, v in self.lists.items() if v}
+        return {
+            "t": t,
+            "time_s": t * scenario.dt,
+            "true_robots": last["true_robots"],
+            "est_robots": last["est_robots"],
+            "robot_cov": last["robot_cov"],
+            "true_targets": last["true_targets"],
+            "est_targets": last["est_targets"][:, :2],
+            "target_cov": last["target_cov"],
+            "planned": planned,
+            "comm_range": scenario.safety.comm_range,
+            "metrics": self.metrics[-1],
+            "network": self.network[-1],
+        }
 
     def result(self, scenario, extras, faults, transport, posterior0) -> RunResult:
         arrays = {
