@@ -238,6 +238,7 @@ def bench_quadrotor(steps: int = 10, fidelity_steps: int = 50) -> list[dict]:
     each integrator, and the two integrators' flights compared on paper-n6m5."""
     from safetrack.config import load_scenario
     from safetrack.sim.loop import run_scenario
+    from safetrack.sim.quadrotor import QuadrotorRobots
 
     def with_integrator(scenario, integrator):
         quad = scenario.quadrotor.model_copy(update={"integrator": integrator})
@@ -265,12 +266,30 @@ def bench_quadrotor(steps: int = 10, fidelity_steps: int = 50) -> list[dict]:
             )
     base = load_scenario("paper-n6m5", backend="quadrotor", steps=fidelity_steps)
     runs = {i: run_scenario(with_integrator(base, i)) for i in ("rk4", "rk45")}
-    flights = {i: r.backend_metrics["positions_3d"] for i, r in runs.items()}
+    # The integrators alone: the rk45 run's inputs flown open loop by both, without motor
+    # noise (in closed loop a millimetre can flip a discrete planning decision, after which
+    # the runs are different runs, not different integrations).
+    quiet = base.quadrotor.model_copy(update={"motor_noise_std": 0.0})
+    flights = {}
+    for integrator in ("rk4", "rk45"):
+        scenario = base.model_copy(
+            update={"quadrotor": quiet.model_copy(update={"integrator": integrator})}
+        )
+        robots = QuadrotorRobots(runs["rk45"].true_robots[0], scenario)
+        rng = np.random.default_rng(0)
+        for u in runs["rk45"].u:
+            robots.advance(u, rng)
+        flights[integrator] = np.array(robots.history_3d)
+    closed = {i: r.backend_metrics["positions_3d"] for i, r in runs.items()}
     row = {
         "section": "quadrotor_fidelity",
         "scenario": base.name,
         "steps": fidelity_steps,
         "max_position_difference_m": float(np.abs(flights["rk4"] - flights["rk45"]).max()),
+        "closed_loop_max_position_difference_m": float(
+            np.abs(closed["rk4"] - closed["rk45"]).max()
+        ),
+        "closed_loop_same_inputs": bool(np.array_equal(runs["rk4"].u, runs["rk45"].u)),
     }
     for integrator, result in runs.items():
         metrics = result.metrics[1:]
@@ -503,8 +522,11 @@ def format_rows(rows: list[dict]) -> str:
                 for i, v in ((k, row[k]) for k in ("rk4", "rk45"))
             ]
             lines.append(
-                f"quadrotor rk4 vs rk45 on {row['scenario']}, {row['steps']} steps: largest "
-                f"difference in true positions {1e3 * row['max_position_difference_m']:.3f} mm"
+                f"quadrotor rk4 vs rk45 on {row['scenario']}, {row['steps']} steps: the same "
+                f"inputs flown open loop (no motor noise) differ by at most "
+                f"{1e3 * row['max_position_difference_m']:.3f} mm; in closed loop "
+                f"{1e3 * row['closed_loop_max_position_difference_m']:.1f} mm (same inputs: "
+                f"{row['closed_loop_same_inputs']})"
             )
             lines.extend(f"    {part}" for part in parts)
         elif row["section"] == "safety":
