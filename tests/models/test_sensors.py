@@ -125,3 +125,16 @@ def test_motion_models():
     np.testing.assert_allclose(cv.Q[0, 2], 0.25 * 2)
     np.testing.assert_allclose(cv.Q[2, 2], 0.25 * 2)
     np.testing.assert_allclose(cov[0], cv.A @ cv.A.T + cv.Q)
+
+
+def test_wrap_angle_maps_onto_minus_pi_exclusive_to_pi_inclusive():
+    angles = np.array([-np.pi, np.pi, 3 * np.pi, -3 * np.pi, 0.5, -0.5 - 2 * np.pi])
+    np.testing.assert_allclose(wrap_angle(angles), [np.pi, np.pi, np.pi, np.pi, 0.5, -0.5])
+    assert np.all(wrap_angle(np.linspace(-20, 20, 1001)) > -np.pi)
+
+
+def test_bearing_noise_grows_with_distance_when_asked_to():
+    model = ModelConfig(range_bearing={"bearing_std0": 0.05, "bearing_alpha": 1e-3})
+    sensor = make_pair_sensor("range_bearing", model)
+    variances = sensor.noise_variances(np.array([[6.0, 8.0]]))  # d = 10 m
+    np.testing.assert_allclose(variances, [[0.3**2 + 0.01 * 100, 0.05**2 + 1e-3 * 100]])
