@@ -16,6 +16,11 @@ import numpy as np
 
 from safetrack.errors import InputError
 
+# `safetrack plan` makes one decision: up to this many robots the numpy kernels take less
+# than the ~1.1 s a fresh process needs to start numba (`safetrack bench --sections
+# cold-plan`; greedy with the numpy kernels: 3 ms at N = 10, 58 ms at N = 50).
+ONE_DECISION_NUMPY_UP_TO = 50
+
 
 def _plan(args: argparse.Namespace) -> int:
     from safetrack.planning import get_planner, load_problem, warm_up
@@ -29,7 +34,11 @@ def _plan(args: argparse.Namespace) -> int:
         )
         problem = type(problem)(**{**problem.__dict__, "planner": config})
     planner = get_planner(problem.planner)
-    # time_ms is the decision's; loading the compiled kernels is the process's start-up.
+    if problem.belief.n_robots <= ONE_DECISION_NUMPY_UP_TO:
+        from safetrack.planning import kernels
+
+        kernels.use("numpy")  # one decision: done before numba would have started
+    # time_ms is the decision's; loading the kernels is the process's start-up.
     startup_ms = warm_up(problem)
     result = planner.plan(problem, np.random.default_rng(problem.seed))
     if args.figure:

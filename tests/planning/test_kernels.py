@@ -1,11 +1,20 @@
-"""The compiled kernels against numpy's own linear algebra."""
+"""The kernels, in both forms (compiled and numpy), against numpy's own linear algebra."""
 
 import numpy as np
 import pytest
-from problems import random_spd
+from problems import random_problem, random_spd
 
-from safetrack.planning import kernels
+from safetrack.planning import get_planner, kernels
 from safetrack.planning.objective import trace_inverse_spd
+
+
+@pytest.fixture(autouse=True, params=kernels.BACKENDS)
+def backend(request):
+    """Every test here runs with each form of the kernels."""
+    previous = kernels.backend()
+    kernels.use(request.param)
+    yield request.param
+    kernels.use(previous)
 
 
 @pytest.mark.parametrize("n", [1, 2, 7, 10, 33, 70, 130])
@@ -69,3 +78,22 @@ def test_star_update_is_the_change_of_the_block_laplacian():
         M = laplacian(W)
         kernels.star_update(M, i, W_moved[i], W[i])
         np.testing.assert_allclose(M, laplacian(W_moved), rtol=0, atol=1e-14)
+
+
+def test_both_forms_plan_alike():
+    """The greedy planner with the numpy kernels against the compiled ones: the same
+    controls and f to 1e-12 (the fixture's form against the other)."""
+    for seed in range(6):
+        problem = random_problem(np.random.default_rng(seed), 6, 4, isotropic=seed % 2 == 0)
+        planner = get_planner(problem.planner)
+        mine = planner.plan(problem, np.random.default_rng(0))
+        other = "numpy" if kernels.backend() == "compiled" else "compiled"
+        kernels.use(other)
+        theirs = planner.plan(problem, np.random.default_rng(0))
+        np.testing.assert_array_equal(mine.controls, theirs.controls)
+        assert mine.objective == pytest.approx(theirs.objective, rel=1e-12)
+
+
+def test_an_unknown_form_is_refused():
+    with pytest.raises(ValueError, match="choices: compiled, numpy"):
+        kernels.use("fortran")

@@ -99,12 +99,23 @@ def test_isotropic_robot_block_is_reduced_with_the_same_values():
     assert reduced.evaluate(q[:1]).trace_robots[0] == pytest.approx(ekf.trace_robots[0], rel=1e-9)
 
 
+@pytest.mark.parametrize("form", kernels.BACKENDS)
 @pytest.mark.parametrize("isotropic", [False, True])
 @pytest.mark.parametrize("name", list(MODEL_VARIANTS))
-def test_greedy_round_equals_evaluating_the_moved_configurations(name, isotropic):
+def test_greedy_round_equals_evaluating_the_moved_configurations(name, isotropic, form):
     """One compiled greedy round (only robot i's pairs rebuilt per candidate) against f
     evaluated from scratch for each move, for the 2N x 2N and the N x N robot block: the
-    same winner and traces, and the round leaves the winner's information behind."""
+    same winner and traces, and the round leaves the winner's information behind; in both
+    forms of the kernels."""
+    previous = kernels.backend()
+    kernels.use(form)
+    try:
+        check_greedy_rounds(name, isotropic)
+    finally:
+        kernels.use(previous)
+
+
+def check_greedy_rounds(name, isotropic):
     rng = np.random.default_rng(12)
     for trial in range(4):
         problem = random_problem(rng, 5, 3, model=MODEL_VARIANTS[name], isotropic=isotropic)

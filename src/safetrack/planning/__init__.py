@@ -32,10 +32,10 @@ def load_problem(source: str | Path | dict) -> PlanningProblem:
 
 
 def warm_up(problem: PlanningProblem) -> float:
-    """Load the compiled kernels that planning ``problem`` uses, by a greedy plan of a
-    two-robot, one-target copy of it (same model and candidates, so the same kernel
-    signatures); returns its wall time in ms: the start-up a first plan in a process
-    would otherwise count as its own."""
+    """Load the kernels (in their current form) that planning ``problem`` uses, by a
+    greedy plan of a two-robot, one-target copy of it (same model and candidates, so the
+    same kernel signatures); returns its wall time in ms: the start-up a first plan in a
+    process would otherwise count as its own."""
     import time
 
     import numpy as np

@@ -22,7 +22,7 @@ class GreedyPlanner(Planner):
     configuration once per round. The targets' information matrices and the robot block
     Lambda_R of the current configuration are carried from round to round, and a round
     (robot i's candidates: Lambda_R with only robot i's pairs changed, the traces, the
-    first strict minimum) is one compiled call, :func:`kernels.greedy_round`.
+    first strict minimum) is one call of :func:`kernels.greedy_round` (compiled or numpy).
     ``batched=False`` is the paper's way instead: every candidate's f computed one at a
     time by the EKF's Joseph-form covariance update (:mod:`safetrack.planning.reference`);
     the same decisions, kept as the benchmark's baseline.

@@ -1,120 +1,105 @@
-"""Compiled kernels (numba) of the objective's small dense linear algebra.
+"""The objective's small dense linear algebra, in two forms behind one interface.
 
-The greedy planner evaluates one robot's few candidates at a time on small matrices
-(N x N or 2N x 2N for the robot block, 2 x 2 per target), where numpy's per-call cost, not
-arithmetic, would set the time. These kernels hold no model: the sensors' information,
-the priors and the weights come from the numpy code of
-:mod:`safetrack.planning.objective`; only the assembly of changed information matrices,
-the traces of their inverses and the greedy round's choice are compiled here (tests pin
-them to numpy's linear algebra and to f evaluated from scratch). ``cache=True`` keeps the compiled
-code beside the module, so only the first use on a machine pays for compilation.
+- **compiled** [default] (:mod:`safetrack.planning.compiled`, numba): a greedy round is
+  one compiled call, for the decisions of a closed loop (greedy at N = M = 10: 0.5 ms).
+  Its price is paid once per process: importing numba and starting its LLVM back end
+  take about 1.1 s before the first call, even with the compiled code cached on disk.
+- **numpy**: the same quantities batched over the candidates with numpy's LAPACK, no
+  compiler: a few milliseconds per decision at N = 10, and nothing to start. A process
+  that plans once (``safetrack plan`` on a small team) is faster this way.
 
-``fastmath`` is limited to reassociation and fused multiply-adds (so that the compiler can
-vectorise the inner loops); NaN and infinity keep their meaning.
+``use("numpy" | "compiled")`` selects the form; both give the same answers (tests pin
+each to numpy's linear algebra and to f evaluated from scratch, to 1e-12).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
-_FASTMATH = {"reassoc", "contract"}
-
-
-@njit(cache=True, fastmath=_FASTMATH)
-def trace_inverse_cholesky(L: np.ndarray) -> float:
-    """tr(Lambda^-1) = |L^-1|_F^2 from the lower Cholesky factor L (m, m) of Lambda.
-
-    X = L^-1 row by row: X[r] = (e_r - sum_{p<r} L[r, p] X[p]) / L[r, r], where X[p] is
-    zero beyond column p; each step is a contiguous multiply-add over a row, which
-    vectorises (m^3 / 6 of them in all, as in LAPACK's triangular inverse)."""
-    m = L.shape[0]
-    X = np.zeros((m, m))
-    total = 0.0
-    for r in range(m):
-        row = X[r]
-        for p in range(r):
-            scale = L[r, p]
-            above = X[p]
-            for c in range(p + 1):
-                row[c] -= scale * above[c]
-        row[r] = 1.0
-        inverse_diagonal = 1.0 / L[r, r]
-        for c in range(r + 1):
-            row[c] *= inverse_diagonal
-            total += row[c] * row[c]
-    return total
+_BACKEND = "compiled"
+BACKENDS = ("compiled", "numpy")
 
 
-@njit(cache=True)
+def use(backend: str) -> None:
+    """Select the form every later call uses."""
+    global _BACKEND
+    if backend not in BACKENDS:
+        raise ValueError(f"kernel backend: {backend!r}; choices: {', '.join(BACKENDS)}")
+    _BACKEND = backend
+
+
+def backend() -> str:
+    return _BACKEND
+
+
+def _compiled():
+    from safetrack.planning import compiled
+
+    return compiled
+
+
 def trace_inverse_batch(Lambda: np.ndarray) -> np.ndarray:
-    """tr(Lambda_k^-1), (K,), of symmetric positive definite matrices Lambda (K, m, m), by
-    LAPACK's Cholesky (``np.linalg.LinAlgError`` if one is not positive definite)."""
-    out = np.empty(Lambda.shape[0])
-    for k in range(Lambda.shape[0]):
-        out[k] = trace_inverse_cholesky(np.linalg.cholesky(Lambda[k]))
-    return out
+    """tr(Lambda_k^-1), (K,), of symmetric positive definite matrices Lambda (K, m, m):
+    |L^-1|_F^2 of the Cholesky factor (``np.linalg.LinAlgError`` if one is not positive
+    definite)."""
+    if _BACKEND == "compiled":
+        return _compiled().trace_inverse_batch(Lambda)
+    inverse_factor = np.linalg.inv(np.linalg.cholesky(Lambda))
+    return np.einsum("kij,kij->k", inverse_factor, inverse_factor)
 
 
-@njit(cache=True)
 def is_kron_identity(M: np.ndarray, tolerance: float) -> bool:
     """Is M (2n, 2n) = A (x) I2, every 2 x 2 block a multiple of I2, to ``tolerance``
     relative to its largest entry?"""
+    if _BACKEND == "compiled":
+        return _compiled().is_kron_identity(M, tolerance)
+    n = M.shape[0] // 2
     atol = tolerance * np.max(np.abs(M))
-    for p in range(0, M.shape[0], 2):
-        for r in range(0, M.shape[1], 2):
-            if (
-                abs(M[p, r + 1]) > atol
-                or abs(M[p + 1, r]) > atol
-                or abs(M[p, r] - M[p + 1, r + 1]) > atol
-            ):
-                return False
-    return True
+    blocks = M.reshape(n, 2, n, 2)
+    return bool(
+        np.all(np.abs(blocks[:, 0, :, 1]) <= atol)
+        and np.all(np.abs(blocks[:, 1, :, 0]) <= atol)
+        and np.all(np.abs(blocks[:, 0, :, 0] - blocks[:, 1, :, 1]) <= atol)
+    )
 
 
-@njit(cache=True)
-def star_update(M: np.ndarray, i: int, W_new: np.ndarray, W_old: np.ndarray) -> None:
-    """M (bn, bn) += the block Laplacian of robot i's pair weights changing from W_old to
-    W_new (each (n, b, b) of symmetric blocks, as information matrices are; entry i
-    ignored), in place: for every other robot j, with d = W_new[j] - W_old[j], +d on the
-    diagonal blocks (i, i) and (j, j) and -d on the blocks (i, j) and (j, i)."""
-    n, b = W_new.shape[0], W_new.shape[1]
-    for j in range(n):
-        if j == i:
-            continue
-        for a in range(b):
-            for c in range(b):
-                d = W_new[j, a, c] - W_old[j, a, c]
-                M[j * b + a, j * b + c] += d
-                M[i * b + a, i * b + c] += d
-                M[i * b + a, j * b + c] -= d
-                M[j * b + a, i * b + c] -= d
+def _trace_inverse_2x2(A: np.ndarray) -> np.ndarray:
+    """tr(A^-1) = tr(A) / det(A) of symmetric 2 x 2 matrices (..., 2, 2)."""
+    a, b, c = A[..., 0, 0], A[..., 0, 1], A[..., 1, 1]
+    return (a + c) / (a * c - b * b)
 
 
-@njit(cache=True)
-def target_trace(base: np.ndarray, removed: np.ndarray, added: np.ndarray) -> float:
-    """sum_j tr((base_j - removed_j + added_j)^-1) over symmetric 2 x 2 matrices, each
-    argument (M, 2, 2); tr(A^-1) = tr(A) / det(A)."""
-    s = 0.0
-    for j in range(base.shape[0]):
-        a = base[j, 0, 0] - removed[j, 0, 0] + added[j, 0, 0]
-        b = base[j, 0, 1] - removed[j, 0, 1] + added[j, 0, 1]
-        c = base[j, 1, 1] - removed[j, 1, 1] + added[j, 1, 1]
-        s += (a + c) / (a * c - b * b)
-    return s
-
-
-@njit(cache=True)
 def target_traces(base: np.ndarray, added: np.ndarray) -> np.ndarray:
     """sum_j tr((base_j + added_kj)^-1), (K,): base (M, 2, 2), added (K, M, 2, 2)."""
-    none = np.zeros_like(base)
-    out = np.empty(added.shape[0])
-    for k in range(added.shape[0]):
-        out[k] = target_trace(base, none, added[k])
-    return out
+    if _BACKEND == "compiled":
+        return _compiled().target_traces(base, added)
+    return _trace_inverse_2x2(base[None] + added).sum(axis=-1)
 
 
-@njit(cache=True)
+def _star_changes(M: np.ndarray, i: int, delta: np.ndarray) -> None:
+    """M (K, bn, bn) += the block Laplacian change of robot i's pair weights changing by
+    delta (K, n, b, b), in place (entry i of delta ignored)."""
+    k, n, b = delta.shape[0], delta.shape[1], delta.shape[2]
+    delta = delta.copy()
+    delta[:, i] = 0.0
+    view = M.reshape(k, n, b, n, b)
+    for j in range(n):
+        view[:, j, :, j, :] += delta[:, j]
+    view[:, i, :, i, :] += delta.sum(axis=1)
+    view[:, i] -= delta.transpose(0, 2, 1, 3)
+    view[:, :, :, i, :] -= delta
+
+
+def star_update(M: np.ndarray, i: int, W_new: np.ndarray, W_old: np.ndarray) -> None:
+    """M (bn, bn) += the block Laplacian of robot i's pair weights changing from W_old to
+    W_new (each (n, b, b) of symmetric blocks), in place: for every other robot j, with
+    d = W_new[j] - W_old[j], +d on the diagonal blocks (i, i) and (j, j), -d on (i, j) and
+    (j, i)."""
+    if _BACKEND == "compiled":
+        return _compiled().star_update(M, i, W_new, W_old)
+    _star_changes(M[None], i, (W_new - W_old)[None])
+
+
 def greedy_round(
     Lambda: np.ndarray,
     posterior: np.ndarray,
@@ -126,37 +111,34 @@ def greedy_round(
     weight_robots: float,
     weight_targets: float,
 ) -> tuple[int, float, float]:
-    """One round of the greedy planner: robot i's best move, applied.
-
-    The configuration's robot block is Lambda (bn, bn) and its targets' information
-    matrices posterior (M, 2, 2). Robot i's pair weights with every robot, W_i
-    (K + 1, n, b, b), and its information on every target, information_i
-    (K + 1, M, 2, 2), are given at each of its K candidate positions and, in the last
-    row, where it stands now. For every candidate, f = w_R tr_R + w_T tr_T with
-    tr_R = robot_scale * tr(Lambda_k^-1) (robot_scale = 2 for the N x N reduction of the
-    robot block, 1 for the full one) and tr_T = sum_j tr((posterior - now + new)_j^-1);
-    with ``robot_block_moves`` False the robot block does not depend on positions and
-    tr_R = robot_scale for every candidate (pass the fixed trace there; Lambda and W_i are
-    not read).
-
-    The first candidate with the strictly smallest f wins (the planner's tie rule).
-    Lambda and posterior are updated in place to the winner's; returns (winner, its
-    tr_R, its tr_T).
-    """
+    """One round of the greedy planner: robot i's best move, applied (arguments and
+    result as :func:`safetrack.planning.compiled.greedy_round`). The numpy form
+    evaluates robot i's K candidates as one batch."""
+    if _BACKEND == "compiled":
+        return _compiled().greedy_round(
+            Lambda,
+            posterior,
+            i,
+            W_i,
+            information_i,
+            robot_block_moves,
+            robot_scale,
+            weight_robots,
+            weight_targets,
+        )
     K = information_i.shape[0] - 1
-    best, best_f, best_robots, best_targets = -1, np.inf, 0.0, 0.0
-    M = np.empty_like(Lambda)
-    for k in range(K):
-        trace_robots = robot_scale
-        if robot_block_moves:
-            M[:, :] = Lambda
-            star_update(M, i, W_i[k], W_i[K])
-            trace_robots = robot_scale * trace_inverse_cholesky(np.linalg.cholesky(M))
-        trace_targets = target_trace(posterior, information_i[K], information_i[k])
-        f = weight_robots * trace_robots + weight_targets * trace_targets
-        if f < best_f or best < 0:
-            best, best_f, best_robots, best_targets = k, f, trace_robots, trace_targets
+    if robot_block_moves:
+        M = np.repeat(Lambda[None], K, axis=0)
+        _star_changes(M, i, W_i[:K] - W_i[K][None])
+        trace_robots = robot_scale * trace_inverse_batch(M)
+    else:
+        trace_robots = np.full(K, robot_scale)
+    trace_targets = _trace_inverse_2x2(
+        posterior[None] - information_i[K][None] + information_i[:K]
+    ).sum(axis=-1)
+    f = weight_robots * trace_robots + weight_targets * trace_targets
+    best = int(np.argmin(f))  # the first of equal values: the first strict minimum
     if robot_block_moves:
         star_update(Lambda, i, W_i[best], W_i[K])
     posterior += information_i[best] - information_i[K]
-    return best, best_robots, best_targets
+    return best, float(trace_robots[best]), float(trace_targets[best])
