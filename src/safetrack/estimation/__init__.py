@@ -1,5 +1,9 @@
 """State estimation: the belief and the EKFs that update it."""
 
+from dataclasses import replace
+
+import numpy as np
+
 from safetrack.estimation.belief import Belief
 
 
@@ -17,8 +21,9 @@ def make_estimator(model):
 
 def filter_step(estimator, gate, belief: Belief, z, u=None):
     """One step of the filter: predict by the inputs u (None: no motion, the measurement
-    before the first move), screen the GPS fixes (:class:`~safetrack.estimation.gps.
-    GpsGate`), update. Returns the posterior and what the gate did."""
+    before the first move), screen the GPS fixes
+    (:class:`~safetrack.estimation.gps.GpsGate`), update. Returns the posterior and what
+    the gate did."""
     predicted = belief if u is None else estimator.predict(belief, u)
     predicted, z, screened = gate.screen(predicted, z)
     return estimator.update(predicted, z), screened
@@ -29,10 +34,6 @@ def planning_model(model, gps_used):
     (outage, rejected) are planned as without GPS for the coming step too, so that the
     planner values keeping them near their peers. ``gps_used`` (N,) bool: which robots'
     fixes reached the last update."""
-    from dataclasses import replace
-
-    import numpy as np
-
     missing = frozenset(int(i) for i in np.flatnonzero(~np.asarray(gps_used, dtype=bool)))
     if missing <= model.gps_denied:
         return model
