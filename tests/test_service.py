@@ -64,7 +64,9 @@ def test_serve_answers_as_plan_does_reports_errors_and_stops_cleanly(service, ca
     assert main(["plan", str(PROBLEM)]) == 0
     planned = json.loads(capsys.readouterr().out)
     assert ok and reply["controls"] == planned["controls"]
-    assert reply["objective"] == planned["objective"] and reply["planner"] == "greedy"
+    # serve runs the compiled kernels, a one-off plan the numpy ones: f agrees to 1e-12.
+    assert reply["objective"] == pytest.approx(planned["objective"], rel=1e-12)
+    assert reply["planner"] == "greedy"
     ok, reply, _ = ask(session, b"{not json")
     assert not ok and reply["error"].startswith("problem: not valid JSON")
     invalid = {**problem, "robots": {"mean": problem["robots"]["mean"], "cov": [[1.0]]}}
