@@ -352,3 +352,28 @@ def test_margins_from_the_covariance():
             E[:, 2 * j : 2 * j + 2] -= np.eye(2)
             largest = np.linalg.eigvalsh(E @ cov @ E.T)[-1]
             assert m[i, j] == pytest.approx(2 * np.sqrt(max(largest, 0.0)), rel=1e-12, abs=1e-7)
+
+
+def test_a_reconnect_within_reach_reconnects_the_planned_team():
+    """Two robots 10.2 m apart with r_c = 10: the reconnect row (aiming at 0.8 r_c) is
+    feasible within u_max, so its exact bound decides the answer (solved independently),
+    and the planned pair is connected again."""
+    from safetrack.safety.cbf import RECONNECT_FRACTION
+
+    config = SafetyConfig(margin_sigmas=0.0)
+    safety = SafetyFilter(config, U_MAX)
+    positions = np.array([[0.0, 0.0], [10.2, 0.0]])
+    result = safety.filter(positions, 0.01 * np.eye(4), np.zeros((2, 2)))
+    assert result.mode is ConnectivityMode.RECONNECT and result.status is QPStatus.SOLVED
+    d = positions[0] - positions[1]
+    bound = -config.gamma_connectivity * ((RECONNECT_FRACTION * config.comm_range) ** 2 - d @ d)
+    a = np.r_[-2 * d, 2 * d]
+    expected = slsqp(
+        lambda u: 0.5 * np.sum(u**2), np.zeros(4), [lambda u: a @ u - bound], True, 2, U_MAX
+    )
+    np.testing.assert_allclose(result.u.ravel(), expected, atol=1e-6)
+    planned = positions + result.u
+    assert result.lambda2 == pytest.approx(
+        algebraic_connectivity(planned, config.comm_range), rel=1e-12
+    )
+    assert result.lambda2 > 0 and result.scale == 1.0

@@ -63,8 +63,9 @@ def is_kron_identity(M: np.ndarray, tolerance: float) -> bool:
     )
 
 
-def _trace_inverse_2x2(A: np.ndarray) -> np.ndarray:
-    """tr(A^-1) = tr(A) / det(A) of symmetric 2 x 2 matrices (..., 2, 2)."""
+def trace_inverse_2x2(A: np.ndarray) -> np.ndarray:
+    """tr(A^-1) = tr(A) / det(A) of symmetric 2 x 2 matrices (..., 2, 2), elementwise (so
+    also on arrays of automatic-differentiation scalars)."""
     a, b, c = A[..., 0, 0], A[..., 0, 1], A[..., 1, 1]
     return (a + c) / (a * c - b * b)
 
@@ -73,7 +74,7 @@ def target_traces(base: np.ndarray, added: np.ndarray) -> np.ndarray:
     """sum_j tr((base_j + added_kj)^-1), (K,): base (M, 2, 2), added (K, M, 2, 2)."""
     if _BACKEND == "compiled":
         return _compiled().target_traces(base, added)
-    return _trace_inverse_2x2(base[None] + added).sum(axis=-1)
+    return trace_inverse_2x2(base[None] + added).sum(axis=-1)
 
 
 def _star_changes(M: np.ndarray, i: int, delta: np.ndarray) -> None:
@@ -133,7 +134,7 @@ def greedy_round(
         trace_robots = robot_scale * trace_inverse_batch(M)
     else:
         trace_robots = np.full(K, robot_scale)
-    trace_targets = _trace_inverse_2x2(
+    trace_targets = trace_inverse_2x2(
         posterior[None] - information_i[K][None] + information_i[:K]
     ).sum(axis=-1)
     f = weight_robots * trace_robots + weight_targets * trace_targets

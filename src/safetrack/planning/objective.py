@@ -52,12 +52,6 @@ def trace_inverse_spd(Lambda: np.ndarray) -> np.ndarray:
     return kernels.trace_inverse_batch(np.ascontiguousarray(Lambda))
 
 
-def trace_inverse_2x2(Lambda: np.ndarray) -> np.ndarray:
-    """tr(Lambda^-1) = tr(Lambda) / det(Lambda) for (..., 2, 2) matrices (elementwise)."""
-    a, b, c = Lambda[..., 0, 0], Lambda[..., 0, 1], Lambda[..., 1, 1]
-    return (a + c) / (a * c - b * b)
-
-
 def _value(array: np.ndarray) -> np.ndarray:
     """Float values of a float or automatic-differentiation array (for masks)."""
     if array.dtype != object:
@@ -131,7 +125,7 @@ class Objective:
         information (K, M, 2, 2) of all robots."""
         prior = self.target_prior_information
         if measured_information.dtype == object:  # automatic differentiation: elementwise
-            return trace_inverse_2x2(prior + measured_information).sum(-1)
+            return kernels.trace_inverse_2x2(prior + measured_information).sum(-1)
         return kernels.target_traces(prior, np.ascontiguousarray(measured_information))
 
     # -- robots -------------------------------------------------------------------------
