@@ -268,6 +268,9 @@ class QuadrotorConfig(Strict):
     # rk4: RotorPy's equations by fixed-step RK4 (steps <= the motor time constant);
     # rk45: RotorPy's own step, scipy's adaptive solve_ivp per physics step (slower).
     integrator: Literal["rk4", "rk45"] = "rk4"
+    # Processes that fly the drones (spawned; 1: in this process). The flights do not
+    # depend on it: each drone draws its motor noise from its own stream.
+    workers: Annotated[int, Field(ge=1, le=64)] = 1
 
 
 # ---------------------------------------------------------------------------------------

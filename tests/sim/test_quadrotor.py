@@ -93,3 +93,20 @@ def test_rk4_integrates_a_linear_ode_to_fourth_order():
     exact = (vectors @ np.diag(np.exp(values)) @ np.linalg.inv(vectors)).real @ s0
     errors = [np.abs(rk4(lambda s: A @ s, s0, 1.0, k) - exact).max() for k in (10, 20)]
     assert 14 < errors[0] / errors[1] < 18  # halving the step divides the error by ~16
+
+
+def test_worker_processes_fly_the_same_drones_and_are_stopped():
+    """quadrotor.workers = 2: the drones flown by two spawned processes give the flights
+    of one process (each drone's noise is its own stream), and no process is left."""
+    import multiprocessing
+
+    runs = []
+    for workers in (1, 2):
+        scenario = load_scenario("paper-n5m5", backend="quadrotor", steps=2)
+        quad = scenario.quadrotor.model_copy(update={"workers": workers})
+        runs.append(run_scenario(scenario.model_copy(update={"quadrotor": quad})))
+    np.testing.assert_array_equal(
+        runs[0].backend_metrics["positions_3d"], runs[1].backend_metrics["positions_3d"]
+    )
+    np.testing.assert_array_equal(runs[0].u, runs[1].u)
+    assert not [p for p in multiprocessing.active_children() if p.name.startswith("safetrack")]

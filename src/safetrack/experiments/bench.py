@@ -240,17 +240,17 @@ def bench_quadrotor(steps: int = 10, fidelity_steps: int = 50) -> list[dict]:
     from safetrack.sim.loop import run_scenario
     from safetrack.sim.quadrotor import QuadrotorRobots
 
-    def with_integrator(scenario, integrator):
-        quad = scenario.quadrotor.model_copy(update={"integrator": integrator})
+    def with_integrator(scenario, integrator, workers=1):
+        quad = scenario.quadrotor.model_copy(update={"integrator": integrator, "workers": workers})
         return scenario.model_copy(update={"quadrotor": quad})
 
     rows = []
     for name in ("paper-n4m5", "paper-n5m5", "paper-n6m5"):
-        for integrator in ("rk4", "rk45"):
+        for integrator, workers in (("rk4", 1), ("rk4", 2), ("rk45", 1)):
             scenario = with_integrator(
-                load_scenario(name, backend="quadrotor", steps=steps), integrator
+                load_scenario(name, backend="quadrotor", steps=steps), integrator, workers
             )
-            start = time.perf_counter()
+            start = time.perf_counter()  # the workers' start-up (spawn, imports) included
             run_scenario(scenario)
             wall = time.perf_counter() - start
             rows.append(
@@ -258,6 +258,7 @@ def bench_quadrotor(steps: int = 10, fidelity_steps: int = 50) -> list[dict]:
                     "section": "quadrotor",
                     "scenario": name,
                     "integrator": integrator,
+                    "workers": workers,
                     "simulated_s": steps * scenario.dt,
                     "wall_s": wall,
                     "real_time_factor": steps * scenario.dt / wall,
@@ -497,7 +498,8 @@ def format_rows(rows: list[dict]) -> str:
             )
         elif row["section"] == "quadrotor":
             lines.append(
-                f"quadrotor {row['scenario']:11s} {row['integrator']:4s} {row['simulated_s']:.0f} "
+                f"quadrotor {row['scenario']:11s} {row['integrator']:4s} "
+                f"{row['workers']} process(es) {row['simulated_s']:.0f} "
                 f"s simulated in {row['wall_s']:.1f} s: {row['real_time_factor']:.2f} simulated "
                 f"s per wall s (physics {row['physics_hz']} Hz)"
             )

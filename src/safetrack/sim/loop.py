@@ -108,63 +108,70 @@ def run_scenario(
     rng = np.random.default_rng(scenario.seed)
     model = SystemModel.from_config(scenario.model, scenario.dt)
     world = World(scenario, model, rng)
-    belief = initial_belief(scenario, model, world, rng)
-    ekf = make_estimator(model)
-    gate = GpsGate(scenario.gps, model.gps_var, belief.n_robots)
-    planner = get_planner(scenario.planner)
-    candidates = closed_loop_inputs(scenario.planner.candidates, scenario.robots.u_max)
-    safety = SafetyFilter(scenario.safety, scenario.robots.u_max)
-    comm_range = scenario.safety.comm_range
+    try:
+        belief = initial_belief(scenario, model, world, rng)
+        ekf = make_estimator(model)
+        gate = GpsGate(scenario.gps, model.gps_var, belief.n_robots)
+        planner = get_planner(scenario.planner)
+        candidates = closed_loop_inputs(scenario.planner.candidates, scenario.robots.u_max)
+        safety = SafetyFilter(scenario.safety, scenario.robots.u_max)
+        comm_range = scenario.safety.comm_range
 
-    history = _History()
-    row0 = prior_row(belief, world.robot_positions, world.target_positions, comm_range)
-    prior, plan_model, used = belief, model, np.zeros(belief.n_robots, dtype=bool)
-    if scenario.sense_before_moving:  # reference 1: measure once before the first plan
-        belief, screened = filter_step(ekf, gate, belief, world.measure(rng))
-        row0.update(screened.counts)
-        used = screened.used
-        plan_model = planning_model(model, used)
-    history.record(world, prior, row0, used)
-    posterior0 = belief
-    if observer is not None:
-        observer(snapshot(scenario, 0, world, prior, row0))
-
-    for t in range(1, scenario.steps + 1):
-        problem = PlanningProblem(belief, plan_model, scenario.planner, candidates, scenario.seed)
-        plan = planner.plan(problem, rng)
-        safe = safety.filter(belief.robot_mean, belief.robot_cov, plan.controls)
-        planned = belief.robot_mean + safe.u
-
-        world.step(safe.u, rng)
-        z = world.measure(rng)
-        start = time.perf_counter()
-        belief, screened = filter_step(ekf, gate, belief, z, safe.u)
-        estimate_ms = 1e3 * (time.perf_counter() - start)
-        plan_model = planning_model(model, screened.used)
-
-        row = {
-            "step": t,
-            **estimate_metrics(belief, world.robot_positions, world.target_positions, comm_range),
-        }
-        row.update(planned_metrics(planned, comm_range))
-        row.update(world.step_metrics())
-        row.update(screened.counts)
-        row.update(
-            plan_ms=plan.time_ms,
-            safety_ms=safe.time_ms,
-            estimate_ms=estimate_ms,
-            qp_status=safe.status.value,
-            qp_mode=safe.mode.value,
-            qp_scale=safe.scale,
-            qp_slack=safe.slack_max,
-            qp_active=";".join(safe.active),
-        )
-        history.record(world, belief, row, screened.used, plan.controls, safe.u)
+        history = _History()
+        row0 = prior_row(belief, world.robot_positions, world.target_positions, comm_range)
+        prior, plan_model, used = belief, model, np.zeros(belief.n_robots, dtype=bool)
+        if scenario.sense_before_moving:  # reference 1: measure once before the first plan
+            belief, screened = filter_step(ekf, gate, belief, world.measure(rng))
+            row0.update(screened.counts)
+            used = screened.used
+            plan_model = planning_model(model, used)
+        history.record(world, prior, row0, used)
+        posterior0 = belief
         if observer is not None:
-            observer(snapshot(scenario, t, world, belief, row, planned))
-        if progress is not None:
-            progress(t)
-    extras = getattr(world.robots, "metrics", lambda: {})()
+            observer(snapshot(scenario, 0, world, prior, row0))
+
+        for t in range(1, scenario.steps + 1):
+            problem = PlanningProblem(
+                belief, plan_model, scenario.planner, candidates, scenario.seed
+            )
+            plan = planner.plan(problem, rng)
+            safe = safety.filter(belief.robot_mean, belief.robot_cov, plan.controls)
+            planned = belief.robot_mean + safe.u
+
+            world.step(safe.u, rng)
+            z = world.measure(rng)
+            start = time.perf_counter()
+            belief, screened = filter_step(ekf, gate, belief, z, safe.u)
+            estimate_ms = 1e3 * (time.perf_counter() - start)
+            plan_model = planning_model(model, screened.used)
+
+            row = {
+                "step": t,
+                **estimate_metrics(
+                    belief, world.robot_positions, world.target_positions, comm_range
+                ),
+            }
+            row.update(planned_metrics(planned, comm_range))
+            row.update(world.step_metrics())
+            row.update(screened.counts)
+            row.update(
+                plan_ms=plan.time_ms,
+                safety_ms=safe.time_ms,
+                estimate_ms=estimate_ms,
+                qp_status=safe.status.value,
+                qp_mode=safe.mode.value,
+                qp_scale=safe.scale,
+                qp_slack=safe.slack_max,
+                qp_active=";".join(safe.active),
+            )
+            history.record(world, belief, row, screened.used, plan.controls, safe.u)
+            if observer is not None:
+                observer(snapshot(scenario, t, world, belief, row, planned))
+            if progress is not None:
+                progress(t)
+        extras = getattr(world.robots, "metrics", lambda: {})()
+    finally:
+        world.close()
     return history.result(scenario, extras, posterior0)
 
 

@@ -115,15 +115,78 @@ if Multirotor is not None:
             return state
 
 
+class Fleet:
+    """Some of the drones, flown one planning step at a time: their RotorPy vehicles (each
+    drawing its motor noise from its own stream, ``SeedSequence([seed, 3, i])``, so that
+    a drone's flight does not depend on which process flies it), their states and an SE3
+    controller. ``QuadrotorRobots`` keeps one here or one per worker process."""
+
+    def __init__(self, indices, states, config: QuadrotorConfig, dt: float, seed: int):
+        self.config, self.dt = config, dt
+        self.states = list(states)
+        self.controller = SE3Control(HUMMINGBIRD)
+        self.vehicles = [
+            SeededMultirotor(
+                HUMMINGBIRD,
+                state,
+                config.motor_noise_std,
+                np.random.default_rng([seed, 3, int(i)]),
+                config.integrator,
+            )
+            for i, state in zip(indices, self.states, strict=True)
+        ]
+
+    def _altitude_reference(self, t: float) -> tuple[float, float, float]:
+        b, db, ddb = min_jerk(t / self.config.takeoff_time)  # the same blend for the climb
+        T, h = self.config.takeoff_time, self.config.altitude
+        return h * b, h * db / T, h * ddb / T**2
+
+    def fly(self, starts: np.ndarray, u: np.ndarray, time: float) -> list:
+        """Every drone of the fleet from starts (K, 2) towards starts + u over one step
+        beginning at ``time``; returns the new states."""
+        substeps = int(round(self.config.physics_hz * self.dt))
+        h = self.dt / substeps
+        for k in range(substeps):
+            t_local = k * h
+            b, db, ddb = min_jerk(t_local / self.dt)
+            z, dz, ddz = self._altitude_reference(time + t_local)
+            for i, vehicle in enumerate(self.vehicles):
+                flat = {
+                    "x": np.array([*(starts[i] + b * u[i]), z]),
+                    "x_dot": np.array([*(db * u[i] / self.dt), dz]),
+                    "x_ddot": np.array([*(ddb * u[i] / self.dt**2), ddz]),
+                    "x_dddot": np.zeros(3),
+                    "x_ddddot": np.zeros(3),
+                    "yaw": 0.0,
+                    "yaw_dot": 0.0,
+                }
+                control = self.controller.update(time + t_local, self.states[i], flat)
+                self.states[i] = vehicle.step(self.states[i], control, h)
+        return self.states
+
+
+def _fleet_worker(connection, indices, states, config, dt, seed) -> None:
+    """A worker process: fly its fleet each time the parent sends (starts, u, time);
+    ends on None, or when the parent is gone (the pipe closes)."""
+    fleet = Fleet(indices, states, config, dt, seed)
+    try:
+        while (request := connection.recv()) is not None:
+            connection.send(fleet.fly(*request))
+    except (EOFError, KeyboardInterrupt):
+        pass
+
+
 class QuadrotorRobots:
-    """True drone states; ``positions`` (N, 2) are the planar parts, in metres."""
+    """True drone states; ``positions`` (N, 2) are the planar parts, in metres. With
+    ``quadrotor.workers`` > 1 the drones are shared out among that many spawned worker
+    processes (the same flights: each drone's noise is its own); ``close()`` stops them."""
 
     def __init__(self, positions: np.ndarray, scenario: Scenario):
         if Multirotor is None:
             raise InputError("backend: quadrotor needs rotorpy (pip install 'safetrack[quad]')")
         self.config: QuadrotorConfig = scenario.quadrotor
         self.dt = scenario.dt
-        self.controller = SE3Control(HUMMINGBIRD)
+        self.seed = scenario.seed
         self.hover_speed = np.sqrt(HUMMINGBIRD["mass"] * GRAVITY / (4 * HUMMINGBIRD["k_eta"]))
         self.states = [
             {
@@ -136,11 +199,51 @@ class QuadrotorRobots:
             }
             for p in positions
         ]
-        self.vehicles: list = []
+        n = len(self.states)
+        self.groups = [
+            g for g in np.array_split(np.arange(n), min(self.config.workers, n)) if g.size
+        ]
+        self.fleet = None  # in this process (one group)
+        self.workers: list = []  # (process, connection) per group otherwise
+        if len(self.groups) == 1:
+            self.fleet = Fleet(self.groups[0], self.states, self.config, self.dt, self.seed)
+        else:
+            self._start_workers()
         self.time = 0.0
         self.history_3d = [self.positions_3d()]
         self.tracking_errors: list[np.ndarray] = []
         self._last: dict = {}
+
+    def _start_workers(self) -> None:
+        import multiprocessing
+        import weakref
+
+        context = multiprocessing.get_context("spawn")
+        for group in self.groups:
+            parent, child = context.Pipe()
+            process = context.Process(
+                target=_fleet_worker,
+                args=(
+                    child,
+                    group,
+                    [self.states[i] for i in group],
+                    self.config,
+                    self.dt,
+                    self.seed,
+                ),
+                daemon=True,
+                name=f"safetrack-drones-{group[0]}",
+            )
+            process.start()
+            child.close()
+            self.workers.append((process, parent))
+        self._finalizer = weakref.finalize(self, _stop_workers, list(self.workers))
+
+    def close(self) -> None:
+        """Stop the worker processes (if any)."""
+        if self.workers:
+            self._finalizer()
+            self.workers = []
 
     @property
     def positions(self) -> np.ndarray:
@@ -149,39 +252,22 @@ class QuadrotorRobots:
     def positions_3d(self) -> np.ndarray:
         return np.array([s["x"].copy() for s in self.states])
 
-    def _altitude_reference(self, t: float) -> tuple[float, float, float]:
-        b, db, ddb = min_jerk(t / self.config.takeoff_time)  # the same blend for the climb
-        T, h = self.config.takeoff_time, self.config.altitude
-        return h * b, h * db / T, h * ddb / T**2
-
     def advance(self, u: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Fly every drone through one planning step towards its start + u (N, 2)."""
-        if not self.vehicles:  # made on first use, so that they draw from the run's stream
-            self.vehicles = [
-                SeededMultirotor(
-                    HUMMINGBIRD, s, self.config.motor_noise_std, rng, self.config.integrator
-                )
-                for s in self.states
-            ]
-        substeps = int(round(self.config.physics_hz * self.dt))
-        h = self.dt / substeps
+        """Fly every drone through one planning step towards its start + u (N, 2). (The
+        drones' noise is their own; ``rng``, the run's stream, is not drawn from.)"""
         starts = self.positions
-        for k in range(substeps):
-            t_local = k * h
-            b, db, ddb = min_jerk(t_local / self.dt)
-            z, dz, ddz = self._altitude_reference(self.time + t_local)
-            for i, vehicle in enumerate(self.vehicles):
-                flat = {
-                    "x": np.array([*(starts[i] + b * u[i]), z]),
-                    "x_dot": np.array([*(db * u[i] / self.dt), dz]),
-                    "x_ddot": np.array([*(ddb * u[i] / self.dt**2), ddz]),
-                    "x_dddot": np.zeros(3),
-                    "x_ddddot": np.zeros(3),
-                    "yaw": 0.0,
-                    "yaw_dot": 0.0,
-                }
-                control = self.controller.update(self.time + t_local, self.states[i], flat)
-                self.states[i] = vehicle.step(self.states[i], control, h)
+        if self.fleet is not None:
+            self.states = list(self.fleet.fly(starts, u, self.time))
+        else:
+            try:
+                for group, (_, connection) in zip(self.groups, self.workers, strict=True):
+                    connection.send((starts[group], u[group], self.time))
+                for group, (_, connection) in zip(self.groups, self.workers, strict=True):
+                    for i, state in zip(group, connection.recv(), strict=True):
+                        self.states[i] = state
+            except (EOFError, OSError) as error:
+                self.close()
+                raise RuntimeError(f"a quadrotor worker process died ({error!r})") from None
         self.time += self.dt
         error = np.linalg.norm(self.positions - (starts + u), axis=1)
         self.tracking_errors.append(error)
@@ -216,6 +302,20 @@ class QuadrotorRobots:
                 ],
             },
         }
+
+
+def _stop_workers(workers) -> None:
+    for _process, connection in workers:
+        try:
+            connection.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+    for process, connection in workers:
+        process.join(timeout=5)
+        if process.is_alive():
+            process.kill()
+            process.join()
+        connection.close()
 
 
 class UnicycleTargets:

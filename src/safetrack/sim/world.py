@@ -96,6 +96,10 @@ class World:
         self.targets.advance(rng)
         self.step_index += 1
 
+    def close(self) -> None:
+        """Release what the backend holds (the quadrotor's worker processes)."""
+        getattr(self.robots, "close", lambda: None)()
+
     def step_metrics(self) -> dict:
         """The backend's extra metrics of the step just taken (none for kinematics)."""
         return getattr(self.robots, "step_metrics", dict)()

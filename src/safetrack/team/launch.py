@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from contextlib import closing
 
 import numpy as np
 
@@ -84,7 +85,7 @@ def run_team(
 
     if transport is None:
         transport = make_transport(scenario.team.transport, scenario.team.step_timeout)
-    with transport:
+    with transport, closing(world):
         transport.start(briefings)
         prior_reports = {i: _prior_report(prior, i) for i in range(n)}
         row = prior_row(prior, world.robot_positions, world.target_positions, comm_range)
