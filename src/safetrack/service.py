@@ -78,8 +78,8 @@ def serve(key: str = DEFAULT_KEY, listen: str = DEFAULT_LISTEN, ready=None) -> i
                 payload = query.payload
                 ok, reply = answer(b"" if payload is None else bytes(payload))
                 served += 1  # counted before the client can have its answer
-                if ok:
-                    query.reply(query.key_expr, reply)
+                if ok:  # express: sent at once, not held back to be batched
+                    query.reply(query.key_expr, reply, express=True)
                 else:
                     query.reply_err(reply)
     except KeyboardInterrupt:
@@ -109,10 +109,11 @@ _WARM_PROBLEM = {
 
 
 def request(session, problem: dict | bytes, key: str = DEFAULT_KEY, timeout: float = 10.0):
-    """One request from a client ``session``: (ok, decoded JSON reply)."""
+    """One request from a client ``session``: (ok, the decoded JSON reply, the wall time in
+    ms from sending to the decoded reply; the payload's encoding is not counted)."""
     payload = problem if isinstance(problem, bytes) else json.dumps(problem).encode()
     start = time.perf_counter()
-    for reply in session.get(key, payload=payload, timeout=timeout):
+    for reply in session.get(key, payload=payload, timeout=timeout, express=True):
         ok = reply.ok is not None
         body = reply.ok.payload if ok else reply.err.payload
         return ok, json.loads(bytes(body)), 1e3 * (time.perf_counter() - start)
