@@ -18,10 +18,10 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
     expected = {
         "greedy", "qp", "step", "greedy_gap", "loop", "nees", "quadrotor", "safety",
         "gps-first-step", "gps-episodes", "team", "team_loss", "team_relay", "quadrotor_fidelity",
-        "serve", "cold_plan",
+        "serve", "cold_plan", "greedy_range",
     }  # fmt: skip
     assert sections == expected
-    assert len(SECTIONS) == 14  # loop-quadrotor prints "loop" rows with backend quadrotor
+    assert len(SECTIONS) == 15  # loop-quadrotor prints "loop" rows with backend quadrotor
     by = lambda name: [row for row in rows if row["section"] == name]  # noqa: E731
     assert {row["backend"] for row in by("loop")} == {"kinematic", "quadrotor"}
     greedy = by("greedy")[0]
@@ -42,5 +42,7 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
     assert len(printed.strip().splitlines()) >= len(rows)
     (serve,) = by("serve")
     assert 0 < serve["decision_median_ms"] < serve["median_ms"]  # the reply includes it
+    for row in by("greedy_range"):
+        assert row["same_choices"] and row["local"]["median_ms"] > 0
     (cold,) = by("cold_plan")
     assert 1e3 * cold["median_wall_s"] > cold["median_startup_ms"] > 0

@@ -105,13 +105,14 @@ def test_a_tie_goes_to_the_first_candidate():
         np.testing.assert_array_equal(result.controls, problem.candidates[:1])
 
 
-def greedy_from(problem, forced: dict, last: int):
-    """Algorithm 1 written out with the objective: robot i < its round at its choice,
-    robots after it at their estimates; forced rounds apply their candidate."""
+def greedy_from(problem, forced: dict, last: int, order=None):
+    """Algorithm 1 written out with the objective: robots before robot i in ``order``
+    (default: index order) at their choice, the others at their estimates; forced rounds
+    apply their candidate."""
     U, xhat = problem.candidates, problem.belief.robot_mean
     f = problem.objective()
     q, chosen = xhat.copy(), []
-    for i in range(last + 1):
+    for i in (range(xhat.shape[0]) if order is None else order)[: last + 1]:
         if i in forced:
             k = forced[i]
         else:
@@ -138,7 +139,8 @@ def test_rounds_with_fixed_choices_and_an_early_stop(name):
         for fixed, last in (({0: other}, 4), ({0: other, 2: 1}, 3), ({}, 2)):
             chosen, values = planner.rounds(problem, fixed=fixed, last=last)
             expected, q = greedy_from(problem, fixed, last)
-            np.testing.assert_array_equal(chosen, expected)
+            np.testing.assert_array_equal(chosen[: last + 1], expected)
+            assert np.all(chosen[last + 1 :] == -1)  # no round
             f = problem.objective().evaluate(q[None])
             assert values.total[0] == pytest.approx(f.total[0], rel=1e-12)
             assert values.trace_robots[0] == pytest.approx(f.trace_robots[0], rel=1e-12)
@@ -189,3 +191,47 @@ def test_exhaustive_refuses_too_large_a_search():
     problem = random_problem(rng, 8, 2, kind="exhaustive")
     with pytest.raises(PlanningError, match=r"planner\.max_evaluations: .*9\^8 = 43046721"):
         plan(problem)
+
+
+RANGE_LIMITED = {
+    name: variant.model_copy(update={"sensing_range": 4.0})
+    for name, variant in MODEL_VARIANTS.items()
+}
+
+
+@pytest.mark.parametrize("isotropic", [False, True])
+@pytest.mark.parametrize("name", list(RANGE_LIMITED))
+def test_range_limited_rounds_equal_whole_rounds(name, isotropic):
+    """Reference 7.4: with a finite sensing range a round computes only the pairs and
+    targets robot i's candidates can change (Woodbury on the robot block); the choices
+    equal the whole rounds' and f agrees to 1e-12, on every model variant, also with
+    fixed rounds, an early stop and another order. Robots spread over 16 m with a 4 m
+    range: most pairs are out of range, some in."""
+    config = random_problem(np.random.default_rng(0), 1, 1).planner
+    local, whole = GreedyPlanner(config, local=True), GreedyPlanner(config, local=False)
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        problem = random_problem(rng, 9, 7, model=RANGE_LIMITED[name], isotropic=isotropic)
+        problem = spread(problem, rng, 16.0)
+        order = rng.permutation(9)
+        for kwargs in ({}, {"fixed": {3: 2, 5: 0}}, {"last": 4}, {"order": order, "last": 6}):
+            expected, values = whole.rounds(problem, **kwargs)
+            chosen, got = local.rounds(problem, **kwargs)
+            np.testing.assert_array_equal(chosen, expected)
+            for part in ("total", "trace_robots", "trace_targets"):
+                assert getattr(got, part)[0] == pytest.approx(getattr(values, part)[0], rel=1e-12)
+        moved = [i for i in range(9) if not np.array_equal(problem.candidates[expected[i]], [0, 0])]
+        assert moved  # the premise: the rounds decide something
+    expected, _ = greedy_from(problem, {}, 6, order)
+    np.testing.assert_array_equal(chosen[order[:7]], expected)
+
+
+def spread(problem, rng, size):
+    """The problem with its robots and targets uniform over a size x size square."""
+    from safetrack.planning import PlanningProblem
+
+    b = problem.belief
+    target_mean = b.target_mean.copy()
+    target_mean[:, :2] = rng.uniform(0, size, (b.n_targets, 2))
+    belief = type(b)(rng.uniform(0, size, (b.n_robots, 2)), b.robot_cov, target_mean, b.target_cov)
+    return PlanningProblem(belief, problem.model, problem.planner, problem.candidates)

@@ -435,9 +435,10 @@ def bench_safety(episodes: int = 200, steps: int = 30) -> list[dict]:
 
 def format_rows(rows: list[dict]) -> str:
     from safetrack.experiments.bench_gps import format_gps_row
+    from safetrack.experiments.bench_scale import format_scale_rows
     from safetrack.experiments.bench_team import format_team_row
 
-    lines = []
+    lines = format_scale_rows(rows)
     for row in rows:
         if row["section"].startswith("team"):
             lines.append(format_team_row(row))
@@ -571,6 +572,9 @@ SECTIONS = {
     "gps": lambda quick: _gps_section(quick),
     "serve": lambda quick: bench_serve(20 if quick else 200),
     "cold-plan": lambda quick: bench_cold_plan(2 if quick else 5),
+    "greedy-range": lambda quick: _scale().bench_greedy_range(
+        (25, 50) if quick else (25, 50, 100, 200, 400), repeats=3 if quick else 10
+    ),
     "team": lambda quick: _team().bench_team((4,) if quick else (4, 6, 10), 4 if quick else 10),
     "team-loss": lambda quick: _team().bench_team_loss(
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5"),
@@ -584,6 +588,12 @@ def _gps_section(quick: bool) -> list[dict]:
     from safetrack.experiments.bench_gps import bench_gps
 
     return bench_gps(quick)
+
+
+def _scale():
+    from safetrack.experiments import bench_scale
+
+    return bench_scale
 
 
 def _team():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -10,6 +10,11 @@ from safetrack.planning import kernels
 from safetrack.planning.base import Planner, PlanningProblem, PlanResult
 from safetrack.planning.objective import ObjectiveValues
 from safetrack.planning.reference import ekf_objective
+
+# From this many robots a finite sensing range makes greedy's rounds local (below, the
+# whole rounds are faster: N = 20, 1.3 against 3.4 ms; N = 40, 7.8 against 6.6 ms;
+# `safetrack bench --sections greedy-range`).
+LOCAL_FROM = 40
 
 
 class GreedyPlanner(Planner):
@@ -30,9 +35,10 @@ class GreedyPlanner(Planner):
 
     name = "greedy"
 
-    def __init__(self, config, batched: bool = True):
+    def __init__(self, config, batched: bool = True, local: bool | None = None):
         super().__init__(config)
         self.batched = batched
+        self.local = local
 
     def choose(self, problem: PlanningProblem, rng: np.random.Generator) -> PlanResult:
         if not self.batched:
@@ -49,56 +55,30 @@ class GreedyPlanner(Planner):
         problem: PlanningProblem,
         fixed: Mapping[int, int] | None = None,
         last: int | None = None,
+        order: Sequence[int] | None = None,
     ) -> tuple[np.ndarray, ObjectiveValues]:
-        """Algorithm 1's rounds 0..``last`` (default: every robot): the candidate index each
-        robot chose (int, (last + 1,)) and f's values at the configuration they reach.
+        """Algorithm 1's rounds for the robots ``order[0..last]`` (default: every robot in
+        index order): the candidate index each robot chose ((N,) ints, -1 for a robot
+        without a round) and f's values at the configuration they reach.
 
         ``fixed`` maps a robot to a candidate index decided elsewhere (team mode's
-        distributed greedy: the choices of earlier robots received over the radio); its
+        distributed greedy: the choices of other robots received over the radio); its
         round applies that candidate instead of searching. A round that applies the
         candidate the search would have chosen leaves the same state, bit for bit.
+
+        With a finite ``model.sensing_range`` a round recomputes only what robot i's
+        candidates can change (:func:`_local_rounds`, reference 7.4) from
+        :data:`LOCAL_FROM` robots on (below, whole rounds in compiled code are faster);
+        ``local`` True or False forces either (the same answers).
         """
         fixed = fixed or {}
-        U = problem.candidates  # (C, 2)
-        xhat = problem.belief.robot_mean  # (N, 2)
-        n, c = xhat.shape[0], U.shape[0]
-        last = n - 1 if last is None else last
-        chosen = np.zeros(last + 1, dtype=int)
-        objective = problem.objective()
-        # Every position a robot can take this decision: its C candidates, then (index C)
-        # where it stands until its round. The targets' information from each, computed once.
-        positions = np.concatenate([xhat[:, None, :] + U, xhat[:, None, :]], axis=1)
-        information = objective.target_pair_information(positions)  # (N, C+1, M, 2, 2)
-        # The targets' information matrices at the current configuration q (M, 2, 2).
-        posterior = objective.target_prior_information + information[:, c].sum(axis=0)
-        q = xhat.copy()  # the configuration of the current round
-        moving = objective.fixed_robot_trace is None  # does the robot block depend on q?
-        if moving:
-            Lambda = objective.robot_information(q[None])[0]  # (bN, bN) at q
-            robot_scale = objective.robot_trace_scale
-        else:  # placeholders the round does not read
-            Lambda, W_i = np.zeros((0, 0)), np.zeros((c + 1, 0, 0, 0))
-            robot_scale = objective.fixed_robot_trace
-        for i in range(last + 1):
-            # A fixed round offers the round only its one candidate (and where it stands).
-            offered = np.array([fixed[i], c]) if i in fixed else slice(None)
-            if moving:  # robot i's pair weights with every robot at q, at each position
-                W_i = objective.weights_between(positions[i][offered][:, None, :], q[None])
-            best, trace_robots, trace_targets = kernels.greedy_round(
-                Lambda,
-                posterior,
-                i,
-                W_i,
-                information[i][offered],
-                moving,
-                robot_scale,
-                objective.weight_robots,
-                objective.weight_targets,
-            )
-            chosen[i] = fixed[i] if i in fixed else best
-            q[i] = positions[i, chosen[i]]
-        # The last round's winner is evaluated at the final configuration: its f is the answer.
-        return chosen, objective.combine(np.array([trace_robots]), np.array([trace_targets]))
+        n = problem.belief.n_robots
+        order = list(range(n)) if order is None else [int(i) for i in order]
+        order = order[: (len(order) if last is None else last + 1)]
+        local = n >= LOCAL_FROM if self.local is None else self.local
+        if local and problem.model.sensing_range is not None:
+            return _local_rounds(problem, fixed, order)
+        return _whole_rounds(problem, fixed, order)
 
     @staticmethod
     def _choose_one_at_a_time(problem, U, xhat, chosen) -> PlanResult:
@@ -113,6 +93,149 @@ class GreedyPlanner(Planner):
             chosen[i] = U[best]
             q[i] = xhat[i] + U[best]
         return _result(best_values, chosen, xhat.shape[0] * U.shape[0])
+
+
+def _whole_rounds(problem, fixed, order) -> tuple[np.ndarray, ObjectiveValues]:
+    """Every round whole: robot i's candidates against all pairs and targets."""
+    U = problem.candidates  # (C, 2)
+    xhat = problem.belief.robot_mean  # (N, 2)
+    n, c = xhat.shape[0], U.shape[0]
+    chosen = np.full(n, -1)
+    objective = problem.objective()
+    # Every position a robot can take this decision: its C candidates, then (index C)
+    # where it stands until its round. The targets' information from each, computed once.
+    positions = np.concatenate([xhat[:, None, :] + U, xhat[:, None, :]], axis=1)
+    information = objective.target_pair_information(positions)  # (N, C+1, M, 2, 2)
+    # The targets' information matrices at the current configuration q (M, 2, 2).
+    posterior = objective.target_prior_information + information[:, c].sum(axis=0)
+    q = xhat.copy()  # the configuration of the current round
+    moving = objective.fixed_robot_trace is None  # does the robot block depend on q?
+    if moving:
+        Lambda = objective.robot_information(q[None])[0]  # (bN, bN) at q
+        robot_scale = objective.robot_trace_scale
+    else:  # placeholders the round does not read
+        Lambda, W_i = np.zeros((0, 0)), np.zeros((c + 1, 0, 0, 0))
+        robot_scale = objective.fixed_robot_trace
+    if not order:
+        return chosen, objective.evaluate(q[None])
+    for i in order:
+        # A fixed round offers the round only its one candidate (and where it stands).
+        offered = np.array([fixed[i], c]) if i in fixed else slice(None)
+        if moving:  # robot i's pair weights with every robot at q, at each position
+            W_i = objective.weights_between(positions[i][offered][:, None, :], q[None])
+        best, trace_robots, trace_targets = kernels.greedy_round(
+            Lambda,
+            posterior,
+            i,
+            W_i,
+            information[i][offered],
+            moving,
+            robot_scale,
+            objective.weight_robots,
+            objective.weight_targets,
+        )
+        chosen[i] = fixed[i] if i in fixed else best
+        q[i] = positions[i, chosen[i]]
+    # The last round's winner is evaluated at the final configuration: its f is the answer.
+    return chosen, objective.combine(np.array([trace_robots]), np.array([trace_targets]))
+
+
+def _local_rounds(problem, fixed, order) -> tuple[np.ndarray, ObjectiveValues]:
+    """Algorithm 1 with a finite sensing range R (reference 7.4): robot i's candidates
+    change only its pairs with the robots and the targets within R + max |u| of its
+    estimate, so a round computes only those.
+
+    - Targets: f's target part is a sum over targets; a round sums only the changed terms
+      (the others are the same for every candidate).
+    - Robots: tr(Lambda^-1) is not a sum (Lambda^-1 is dense), but a move changes Lambda
+      only by the s x s block Delta_k on robot i and its r neighbours (s = b (r + 1)). With
+      Lambda^-1 carried from round to round and Y = Lambda^-1 E (E selects the s rows), G
+      = E^T Y, the Woodbury identity gives
+      tr((Lambda + E Delta E^T)^-1) = tr(Lambda^-1) - tr(X Y^T Y), X = (I + Delta G)^-1 Delta
+      (symmetric), and the winner's update Lambda^-1 -= Y X Y^T: O(C s^3 + bN s^2) per
+      candidate set and O((bN)^2 s) per round instead of C Cholesky factors of bN x bN.
+
+    The comparisons are of the changed terms only, so a winner is today's up to rounding
+    (tests: every model variant, controls equal and f to 1e-12); f itself is evaluated
+    at the final configuration.
+    """
+    U = problem.candidates
+    xhat = problem.belief.robot_mean
+    n, c = xhat.shape[0], U.shape[0]
+    chosen = np.full(n, -1)
+    objective = problem.objective()
+    b = objective.block
+    q = xhat.copy()
+    if not order:
+        return chosen, objective.evaluate(q[None])
+    # A superset of the pairs in range of any position of robot i (its C candidates and
+    # where it stands): within R + max |u| of its estimate; in_range decides exactly.
+    reach = problem.model.sensing_range + float(np.max(np.linalg.norm(U, axis=1)))
+    reach2 = (reach * (1 + 1e-9)) ** 2
+    positions = np.concatenate([xhat[:, None, :] + U, xhat[:, None, :]], axis=1)
+    gaps = objective.target_positions[None] - xhat[:, None]  # (N, M, 2)
+    near_targets = [np.flatnonzero(row) for row in np.einsum("nmk,nmk->nm", gaps, gaps) <= reach2]
+    # Each robot's information for its near targets from each of its positions, and the
+    # targets' information matrices at the current configuration.
+    information = {}
+    posterior = objective.target_prior_information.copy()
+    for i in range(n):
+        information[i] = objective.target_pair_information(
+            positions[i][:, None, :], near_targets[i]
+        )[:, 0]  # (C+1, T_i, 2, 2)
+        posterior[near_targets[i]] += information[i][c]
+    moving = objective.fixed_robot_trace is None
+    if moving:
+        inverse = np.linalg.inv(objective.robot_information(q[None])[0])
+        inverse = 0.5 * (inverse + inverse.T)
+        scale = objective.robot_trace_scale
+    for i in order:
+        offered = np.array([fixed[i], c]) if i in fixed else np.arange(c + 1)
+        k = offered.size - 1  # the candidates offered; index k is where robot i stands
+        score = np.zeros(k)
+        X = None
+        if moving:
+            gap = q - xhat[i]
+            near = np.flatnonzero(np.einsum("nk,nk->n", gap, gap) <= reach2)
+            near = near[near != i]
+            if near.size:
+                W = objective.weights_between(positions[i][offered][:, None, :], q[near][None])
+                delta = _star(W[:k] - W[k][None], b)  # (k, s, s) on robot i, then near
+                rows = (np.concatenate([[i], near])[:, None] * b + np.arange(b)).ravel()
+                Y = inverse[:, rows]  # (bN, s)
+                G, B = Y[rows], Y.T @ Y
+                X = np.linalg.solve(np.eye(rows.size) + delta @ G, delta)
+                score -= objective.weight_robots * scale * np.einsum("kij,ji->k", X, B)
+        targets = near_targets[i]
+        if targets.size:
+            info = information[i][offered]
+            base = posterior[targets] - info[k]
+            score += objective.weight_targets * kernels.trace_inverse_2x2(
+                base[None] + info[:k]
+            ).sum(axis=-1)
+        best = int(np.argmin(score))  # the first of equal values: the first strict minimum
+        if X is not None:
+            winner = 0.5 * (X[best] + X[best].T)
+            inverse -= Y @ winner @ Y.T
+        if targets.size:
+            posterior[targets] += info[best] - info[k]
+        chosen[i] = int(offered[best])
+        q[i] = positions[i, chosen[i]]
+    return chosen, objective.evaluate(q[None])
+
+
+def _star(d: np.ndarray, b: int) -> np.ndarray:
+    """The block Laplacian change (K, s, s), s = b (r + 1), of robot i's pair weights
+    changing by d (K, r, b, b) with its r neighbours: robot i first, then the neighbours;
+    +d_j on the blocks (i, i) and (j, j), -d_j on (i, j) and (j, i)."""
+    K, r = d.shape[0], d.shape[1]
+    delta = np.zeros((K, r + 1, b, r + 1, b))
+    j = np.arange(1, r + 1)
+    delta[:, 0, :, 0, :] = d.sum(axis=1)
+    delta[:, j, :, j, :] = d.transpose(1, 0, 2, 3)  # advanced indices come first
+    delta[:, 0, :, 1:, :] = -d.transpose(0, 2, 1, 3)
+    delta[:, 1:, :, 0, :] = -d
+    return delta.reshape(K, b * (r + 1), b * (r + 1))
 
 
 def _result(values, chosen: np.ndarray, evaluations: int) -> PlanResult:

@@ -111,9 +111,10 @@ class Objective:
             self.fixed_robot_trace = float(self.trace_of(self.robot_information(zero))[0])
 
     # -- targets ------------------------------------------------------------------------
-    def target_pair_information(self, q: np.ndarray) -> np.ndarray:
-        """Information (..., P, M, 2, 2) that robots at q (..., P, 2) give each target."""
-        delta = self.target_positions - q[..., :, None, :]  # (..., P, M, 2)
+    def target_pair_information(self, q: np.ndarray, targets=slice(None)) -> np.ndarray:
+        """Information (..., P, M, 2, 2) that robots at q (..., P, 2) give each target (or
+        each of the targets indexed by ``targets``)."""
+        delta = self.target_positions[targets] - q[..., :, None, :]  # (..., P, M, 2)
         information = self.model.target_sensor.information(delta)
         if self.model.sensing_range is not None:
             in_range = self.model.in_range(_value(delta)).astype(float)

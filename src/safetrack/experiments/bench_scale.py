@@ -1,0 +1,90 @@
+"""Scale sections of `safetrack bench` (reference 7.4): greedy with a finite sensing range,
+and team mode's consensus and colour-parallel planning against flood as the team grows."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safetrack.config import CandidatesConfig, ModelConfig, PlannerConfig
+from safetrack.estimation.belief import Belief
+from safetrack.models import SystemModel
+from safetrack.planning import PlanningProblem
+from safetrack.planning.candidates import candidate_inputs
+
+# team-n20m20-range's density: 20 robots and 20 targets on 60 m x 60 m.
+AREA_PER_ROBOT = 60.0 * 60.0 / 20
+
+
+def range_problem(n: int, sensing_range: float = 12.0, seed: int = 0) -> PlanningProblem:
+    """n robots and n targets uniform over the square that keeps team-n20m20-range's
+    density, P_R = I, P_T = 10 I, candidates 1.5 m, sensing range 12 m."""
+    rng = np.random.default_rng(seed)
+    side = float(np.sqrt(AREA_PER_ROBOT * n))
+    planner = PlannerConfig(candidates=CandidatesConfig(magnitude=1.5))
+    belief = Belief(
+        robot_mean=rng.uniform(0, side, (n, 2)),
+        robot_cov=np.eye(2 * n),
+        target_mean=rng.uniform(0, side, (n, 2)),
+        target_cov=np.tile(10 * np.eye(2), (n, 1, 1)),
+    )
+    model = SystemModel.from_config(ModelConfig(sensing_range=sensing_range))
+    return PlanningProblem(belief, model, planner, candidate_inputs(planner.candidates))
+
+
+def bench_greedy_range(sizes=(25, 50, 100, 200, 400), whole_up_to: int = 200, repeats=10):
+    """Greedy at N = M robots and targets, sensing range 12 m, fixed density: the rounds
+    that compute only what a robot's candidates can change against whole rounds (the
+    compiled kernels), in the same run; the two must choose the same."""
+    from safetrack.experiments.bench import timed
+    from safetrack.planning.greedy import GreedyPlanner
+
+    rows = []
+    for n in sizes:
+        problem = range_problem(n)
+        local = GreedyPlanner(problem.planner, local=True)
+        chosen, _ = local.rounds(problem)
+        row = {
+            "section": "greedy_range",
+            "N": n,
+            "local": timed(lambda p=problem: local.rounds(p), repeats, 20.0),
+        }
+        if n <= whole_up_to:
+            whole = GreedyPlanner(problem.planner, local=False)
+            same, _ = whole.rounds(problem)
+            row["whole"] = timed(lambda p=problem: whole.rounds(p), repeats, 30.0)
+            row["same_choices"] = bool(np.array_equal(chosen, same))
+            row["speedup"] = row["whole"]["median_ms"] / row["local"]["median_ms"]
+        rows.append(row)
+    return rows
+
+
+def range_exponent(rows: list[dict], key: str) -> float:
+    """The slope of log(median time) against log(N) over the rows that have ``key``."""
+    points = [(r["N"], r[key]["median_ms"]) for r in rows if key in r]
+    if len(points) < 2:
+        return float("nan")
+    n, t = np.log(np.array(points)).T
+    return float(np.polyfit(n, t, 1)[0])
+
+
+def format_scale_rows(rows: list[dict]) -> list[str]:
+    lines = []
+    greedy = [r for r in rows if r["section"] == "greedy_range"]
+    for row in greedy:
+        local = row["local"]
+        line = (
+            f"greedy range 12 m N=M={row['N']:<4} local rounds {local['median_ms']:9.2f} ms "
+            f"[{local['q25_ms']:.2f}-{local['q75_ms']:.2f}]"
+        )
+        if "whole" in row:
+            line += (
+                f"  whole rounds {row['whole']['median_ms']:9.2f} ms  speedup "
+                f"{row['speedup']:6.1f}x  same choices: {row['same_choices']}"
+            )
+        lines.append(line)
+    if greedy:
+        lines.append(
+            f"greedy range 12 m: local ~ N^{range_exponent(greedy, 'local'):.2f}, whole ~ "
+            f"N^{range_exponent(greedy, 'whole'):.2f}"
+        )
+    return lines
