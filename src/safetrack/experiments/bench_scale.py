@@ -46,12 +46,12 @@ def bench_greedy_range(sizes=(25, 50, 100, 200, 400), whole_up_to: int = 200, re
         row = {
             "section": "greedy_range",
             "N": n,
-            "local": timed(lambda p=problem: local.rounds(p), repeats, 20.0),
+            "local": timed(lambda p=problem, g=local: g.rounds(p), repeats, 20.0),
         }
         if n <= whole_up_to:
             whole = GreedyPlanner(problem.planner, local=False)
             same, _ = whole.rounds(problem)
-            row["whole"] = timed(lambda p=problem: whole.rounds(p), repeats, 30.0)
+            row["whole"] = timed(lambda p=problem, g=whole: g.rounds(p), repeats, 30.0)
             row["same_choices"] = bool(np.array_equal(chosen, same))
             row["speedup"] = row["whole"]["median_ms"] / row["local"]["median_ms"]
         rows.append(row)
