@@ -22,6 +22,12 @@ MODEL_VARIANTS = {
 }
 
 
+RANGE_LIMITED = {
+    name: variant.model_copy(update={"sensing_range": 4.0})
+    for name, variant in MODEL_VARIANTS.items()
+}
+
+
 def random_spd(rng: np.random.Generator, n: int, scale: float = 1.0) -> np.ndarray:
     A = rng.standard_normal((n, n))
     return scale * (np.eye(n) + 0.3 * A @ A.T / n)
@@ -77,3 +83,12 @@ def random_problem(
         planner=planner,
         candidates=candidate_inputs(planner.candidates),
     )
+
+
+def spread(problem, rng, size):
+    """The problem with its robots and targets uniform over a size x size square."""
+    b = problem.belief
+    target_mean = b.target_mean.copy()
+    target_mean[:, :2] = rng.uniform(0, size, (b.n_targets, 2))
+    belief = type(b)(rng.uniform(0, size, (b.n_robots, 2)), b.robot_cov, target_mean, b.target_cov)
+    return PlanningProblem(belief, problem.model, problem.planner, problem.candidates)

@@ -83,11 +83,14 @@ def _run(args: argparse.Namespace) -> int:
 
 def _team(args: argparse.Namespace) -> int:
     from safetrack.config import load_scenario
-    from safetrack.team.launch import run_team
+    from safetrack.team.launch import planning_used, run_team
 
     scenario = load_scenario(
         args.scenario, seed=args.seed, steps=args.steps, transport=args.transport, loss=args.loss
     )
+    note = planning_used(scenario)[1]
+    if note is not None:
+        _stderr(f"safetrack: {note}")
     return _simulate(scenario, run_team, args)
 
 
@@ -127,7 +130,8 @@ def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
             team = summary["team"]
             lost = ", ".join(f"robot {f['robot']} at step {f['step']}" for f in team["faults"])
             print(
-                f"  team ({team['transport']}): {team['messages_delivered']} messages delivered, "
+                f"  team ({team['transport']}, {team['estimation']}, {team['planning']}): "
+                f"{team['messages_delivered']} messages delivered, "
                 f"{team['messages_dropped']} dropped, {team['bytes_delivered_per_step']:.0f} B "
                 f"per step; median step {team['median_step_wall_ms']:.1f} ms; "
                 f"lost: {lost or 'none'}"

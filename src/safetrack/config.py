@@ -281,10 +281,21 @@ class TeamConfig(Strict):
     """Team mode: one robot node per robot, each with its own belief (``safetrack team``)."""
 
     transport: Literal["memory", "zenoh"] = "memory"  # in-process, or a Zenoh peer each
-    estimation: Literal["flood"] = "flood"  # how measurements reach the other robots
+    # flood: every robot's packet relayed to all; consensus: own readings, then
+    # consensus_rounds rounds of consensus on information with the neighbours (7.4).
+    estimation: Literal["flood", "consensus"] = "flood"
+    consensus_rounds: Annotated[int, Field(ge=1)] = 3
+    # The weights of the prior pairs' average: Metropolis weights scaled by each pair's
+    # information (per target, and once for the robot block), or Metropolis alone.
+    consensus_priors: Literal["information", "metropolis"] = "information"
+    # consensus: a robot's safety filter covers the robots within this many metres of it
+    # that its estimated radio graph connects to it; None = 2 safety.comm_range.
+    horizon: PositiveFloat | None = None
     # replicated: every robot plans for the team and keeps its row; sequential: Algorithm 1
-    # distributed, robot i decides its own round once robots 0..i-1's choices reached it.
-    planning: Literal["replicated", "sequential"] = "replicated"
+    # distributed, robot i decides its own round once robots 0..i-1's choices reached it;
+    # parallel: robots that cannot interact (farther apart than 2 (sensing_range + u_max))
+    # decide in the same sub-round, one colour of the interaction graph at a time (7.4).
+    planning: Literal["replicated", "sequential", "parallel"] = "replicated"
     max_hops: Annotated[int, Field(ge=1)] | None = None  # relay sub-rounds; None = N - 1
     step_timeout: PositiveFloat = 2.0  # s of wall time a robot may take to answer (zenoh)
 
@@ -723,10 +734,16 @@ def check_team(scenario: Scenario, n: int, fail) -> None:
         killed.add(failure.robot)
     if killed and len(killed) == n:
         fail("failures: every robot would die; at least one must survive")
-    if scenario.team.planning == "sequential" and scenario.planner.kind != "greedy":
+    planning = scenario.team.planning
+    if planning in ("sequential", "parallel") and scenario.planner.kind != "greedy":
         fail(
-            "team.planning: sequential is the distributed greedy (Algorithm 1) and needs "
+            f"team.planning: {planning} is the distributed greedy (Algorithm 1) and needs "
             f"planner.kind greedy, not {scenario.planner.kind}"
+        )
+    if scenario.team.estimation == "consensus" and scenario.model.estimator != "decoupled":
+        fail(
+            "team.estimation: consensus averages the decoupled belief (reference 2.3) and "
+            f"needs model.estimator decoupled, not {scenario.model.estimator}"
         )
 
 

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from problems import MODEL_VARIANTS, random_problem
+from problems import MODEL_VARIANTS, RANGE_LIMITED, random_problem, spread
 
 from safetrack.errors import PlanningError
 from safetrack.planning import get_planner, load_problem
@@ -193,12 +193,6 @@ def test_exhaustive_refuses_too_large_a_search():
         plan(problem)
 
 
-RANGE_LIMITED = {
-    name: variant.model_copy(update={"sensing_range": 4.0})
-    for name, variant in MODEL_VARIANTS.items()
-}
-
-
 @pytest.mark.parametrize("isotropic", [False, True])
 @pytest.mark.parametrize("name", list(RANGE_LIMITED))
 def test_range_limited_rounds_equal_whole_rounds(name, isotropic):
@@ -224,14 +218,3 @@ def test_range_limited_rounds_equal_whole_rounds(name, isotropic):
         assert moved  # the premise: the rounds decide something
     expected, _ = greedy_from(problem, {}, 6, order)
     np.testing.assert_array_equal(chosen[order[:7]], expected)
-
-
-def spread(problem, rng, size):
-    """The problem with its robots and targets uniform over a size x size square."""
-    from safetrack.planning import PlanningProblem
-
-    b = problem.belief
-    target_mean = b.target_mean.copy()
-    target_mean[:, :2] = rng.uniform(0, size, (b.n_targets, 2))
-    belief = type(b)(rng.uniform(0, size, (b.n_robots, 2)), b.robot_cov, target_mean, b.target_cov)
-    return PlanningProblem(belief, problem.model, problem.planner, problem.candidates)

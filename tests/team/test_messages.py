@@ -1,6 +1,9 @@
 """Team-mode messages: plain versioned msgpack records that round-trip exactly."""
 
+import dataclasses
+
 import msgpack
+import numpy as np
 import pytest
 
 from safetrack.team import messages
@@ -9,6 +12,7 @@ from safetrack.team.messages import (
     Briefing,
     Broadcast,
     Choice,
+    Consensus,
     EndPhase,
     Lost,
     MessageError,
@@ -60,7 +64,7 @@ def test_wire_form_is_plain_and_versioned():
     assert data["kind"] == "Round" and data["v"] == messages.VERSION
     assert data["inbox"][0] == {
         "kind": "Choice",
-        "v": 2,
+        "v": messages.VERSION,
         "origin": 1,
         "step": 7,
         "candidate": 3,
@@ -91,3 +95,41 @@ def test_no_pickle_in_team_mode():
         assert not re.search(
             r"import (cloud)?pickle|pickle\.(dumps?|loads?)\(", path.read_text()
         ), path
+
+
+def consensus_record() -> Consensus:
+    rng = np.random.default_rng(0)
+    arrays = {
+        "prior_robots": rng.standard_normal((4, 4)),
+        "prior_robots_vector": rng.standard_normal(4),
+        "novel_robots": np.zeros((4, 4)),
+        "novel_robots_vector": np.array([1e-300, -0.0, np.pi, 1 / 3]),
+        "prior_targets": rng.standard_normal((3, 2, 2)),
+        "prior_targets_vector": rng.standard_normal((3, 2)),
+        "novel_targets": rng.standard_normal((3, 2, 2)),
+        "novel_targets_vector": rng.standard_normal((3, 2)),
+    }
+    return Consensus(1, 7, 2, 3, [0, 1], **arrays, weight_robots=[0, 1], weights=[0.5, 0.25])
+
+
+def test_consensus_arrays_round_trip_bit_for_bit_as_plain_maps():
+    """A Consensus record's matrices go as {dtype, shape, data} maps of little-endian
+    doubles (a reader in another language needs only that) and come back bit for bit."""
+    record = consensus_record()
+    back = decode(encode(record))
+    for f in dataclasses.fields(Consensus):
+        sent, got = getattr(record, f.name), getattr(back, f.name)
+        if isinstance(sent, np.ndarray):
+            assert got.shape == sent.shape and got.tobytes() == sent.tobytes()
+        else:
+            assert got == sent
+    wire = msgpack.unpackb(encode(record), raw=False)["prior_targets"]
+    assert wire["dtype"] == "<f8" and wire["shape"] == [3, 2, 2]
+    assert np.array_equal(np.frombuffer(wire["data"], "<f8").reshape(3, 2, 2), record.prior_targets)
+
+
+def test_a_consensus_array_that_is_not_one_is_refused():
+    data = msgpack.unpackb(encode(consensus_record()), raw=False)
+    data["prior_robots"] = [[1.0, 2.0]]  # a list, not an array map
+    with pytest.raises(MessageError, match="not an array"):
+        decode(msgpack.packb(data, use_bin_type=True))

@@ -2,6 +2,7 @@
 transport's numbers, kills noticed through liveliness, and every child and port cleaned up
 (also on Ctrl-C)."""
 
+import csv
 import multiprocessing
 import os
 import signal
@@ -109,10 +110,30 @@ def test_a_robot_too_slow_for_the_step_timeout_gets_zero_input(tmp_path):
     )
     out = tmp_path / "out"
     assert main(["team", str(path), "--out", str(out), "--no-animation", "--quiet"]) == 0
-    network = (out / "network.csv").read_text().splitlines()[1:]
-    assert sum(int(line.split(",")[10]) for line in network) >= 3  # timeouts counted
+    with open(out / "network.csv") as f:
+        network = list(csv.DictReader(f))
+    assert sum(int(row["timeouts"]) for row in network) >= 3  # timeouts counted
     data = np.load(out / "trajectory.npz")
     statuses = [line.split(",")[14] for line in (out / "metrics.csv").read_text().splitlines()[2:]]
     # Where no robot's Action was in time (qp_status "timeout"), no robot moved.
     late = [t for t, status in enumerate(statuses) if status == "timeout"]
     assert late and all(np.all(data["u"][t] == 0.0) for t in late)
+
+
+def test_consensus_and_parallel_give_the_memory_numbers_over_zenoh():
+    """Consensus records (binary arrays), Turns and Choices over real sessions: the same
+    run as in memory, bit for bit in every non-timing column."""
+    data = load_scenario("paper-n5m5", steps=5).model_dump(mode="json")
+    data["model"]["sensing_range"] = 5.0
+    data["team"].update(estimation="consensus", planning="parallel", consensus_rounds=2)
+    scenario = Scenario.model_validate(data)
+    memory = run_team(scenario)
+    transport = ZenohTransport(step_timeout=2.0)
+    zenoh_run = run_team(scenario, transport=transport)
+    assert numeric(zenoh_run.metrics) == numeric(memory.metrics)
+    wall = ("step_wall_ms", "transport_bytes")  # the world <-> robot traffic differs
+    assert [{k: v for k, v in r.items() if k not in wall} for r in zenoh_run.network] == [
+        {k: v for k, v in r.items() if k not in wall} for r in memory.network
+    ]
+    assert max(row["colours"] for row in memory.network) > 1  # the premise: parallel ran
+    assert not transport.processes and port_is_free(transport.endpoint)

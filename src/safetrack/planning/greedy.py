@@ -249,3 +249,68 @@ def _result(values, chosen: np.ndarray, evaluations: int) -> PlanResult:
         evaluations=evaluations,
         time_ms=0.0,
     )
+
+
+def interaction_distance(sensing_range: float | None, candidates: np.ndarray) -> float | None:
+    """Robots farther apart than 2 (R + max |u|) cannot change each other's terms of f's
+    target part (reference 7.4): no target is within range of both; None without a finite
+    sensing range R (then every robot interacts)."""
+    if sensing_range is None:
+        return None
+    return 2.0 * (sensing_range + float(np.max(np.linalg.norm(candidates, axis=1))))
+
+
+def interaction_colours(positions: np.ndarray, distance: float | None) -> np.ndarray:
+    """Greedy colouring in index order of the interaction graph (robots within
+    ``distance`` of each other interact; every robot when None): robot i takes the
+    smallest colour none of its interacting lower-indexed robots has. (N,) ints."""
+    n = positions.shape[0]
+    if distance is None:
+        return np.arange(n)
+    gap = positions[:, None] - positions[None]
+    near = np.einsum("ijk,ijk->ij", gap, gap) <= distance**2
+    colours = np.zeros(n, dtype=int)
+    for i in range(n):
+        taken = set(colours[:i][near[i, :i]].tolist())
+        colours[i] = next(c for c in range(n) if c not in taken)
+    return colours
+
+
+def colour_order(colours: np.ndarray) -> np.ndarray:
+    """The robots by colour, then index: the order in which colour-parallel planning is
+    Algorithm 1."""
+    return np.lexsort((np.arange(colours.size), colours))
+
+
+def colour_turns(positions: np.ndarray, distance: float) -> tuple[np.ndarray, list[list[int]]]:
+    """Colour-parallel greedy's schedule on estimated positions (N, 2): the colours, and
+    per robot the robots it waits for, in colour order: those it interacts with (within
+    ``distance``) of lower colours."""
+    colours = interaction_colours(positions, distance)
+    gap = positions[:, None] - positions[None]
+    near = np.einsum("ijk,ijk->ij", gap, gap) <= distance**2
+    order = colour_order(colours)
+    earlier = [
+        [int(k) for k in order if near[i, k] and colours[k] < colours[i]]
+        for i in range(positions.shape[0])
+    ]
+    return colours, earlier
+
+
+def colour_parallel(planner: GreedyPlanner, problem: PlanningProblem):
+    """``team.planning: parallel`` computed in one place (its reference): colour by colour,
+    each robot's round is Algorithm 1 over the robots it waits for (their choices
+    applied), then its own. Returns the choices (N,) and the colours (N,).
+
+    On f's target part this is exactly Algorithm 1 in the colour order (robots of one
+    colour share no target); tr(Lambda_R^-1) couples every robot (Lambda_R^-1 is dense),
+    so with a robot weight the two can differ (tests and `safetrack bench --sections
+    team-scale` measure how often).
+    """
+    distance = interaction_distance(problem.model.sensing_range, problem.candidates)
+    colours, earlier = colour_turns(problem.belief.robot_mean, distance)
+    chosen = np.full(colours.size, -1)
+    for i in colour_order(colours):
+        fixed = {k: int(chosen[k]) for k in earlier[i]}
+        chosen[i] = planner.rounds(problem, fixed, order=[*earlier[i], int(i)])[0][i]
+    return chosen, colours

@@ -69,6 +69,8 @@ def team_summary(result: RunResult) -> dict:
     steps = max(len(rows), 1)
     return {
         "transport": result.team["transport"],
+        "estimation": result.team["estimation"],
+        "planning": result.team["planning"],
         "faults": result.team["faults"],
         "messages_delivered": total("messages_delivered"),
         "messages_dropped": total("messages_dropped"),

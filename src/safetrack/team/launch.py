@@ -41,6 +41,8 @@ NETWORK_COLUMNS = (
     "step",
     "live_robots",
     "sub_rounds",
+    "plan_sub_rounds",
+    "colours",
     "messages_sent",
     "messages_delivered",
     "messages_dropped",
@@ -102,7 +104,14 @@ def run_team(
             prior_reports,
             row,
             _network_row(
-                0, alive, sub_rounds, counts, reports, 1e3 * (time.perf_counter() - start), 0, 0
+                0,
+                alive,
+                (sub_rounds, 0, 0),
+                counts,
+                reports,
+                1e3 * (time.perf_counter() - start),
+                0,
+                0,
             ),
             gps_from=reports,
         )
@@ -122,10 +131,10 @@ def run_team(
             live = np.flatnonzero(alive).tolist()
             counts, sub_rounds = RadioCounts(), 0
 
-            inbox, used = _sub_rounds(
+            inbox, plan_sub_rounds = _sub_rounds(
                 transport, radio, world, alive, t, "plan", counts, _plan_rounds(scenario, len(live))
             )
-            sub_rounds += used
+            sub_rounds += plan_sub_rounds
             actions = transport.exchange({i: EndPhase(t, "plan", inbox[i]) for i in live})
             u = np.zeros((n, 2))
             for i in live:
@@ -150,7 +159,7 @@ def run_team(
                 _network_row(
                     t,
                     alive,
-                    sub_rounds,
+                    (sub_rounds, plan_sub_rounds, _colours(actions)),
                     counts,
                     reports,
                     1e3 * (time.perf_counter() - start),
@@ -165,7 +174,19 @@ def run_team(
             if progress is not None:
                 progress(t)
     extras = getattr(world.robots, "metrics", lambda: {})()
-    return history.result(scenario, extras, faults, scenario.team.transport, posterior0)
+    modes = {"estimation": scenario.team.estimation, "planning": planning_used(scenario)[0]}
+    return history.result(scenario, extras, faults, scenario.team.transport, posterior0, modes)
+
+
+def planning_used(scenario: Scenario) -> tuple[str, str | None]:
+    """The planning mode the robots use, and why when it is not the scenario's: parallel
+    needs a finite sensing range (reference 7.4)."""
+    if scenario.team.planning == "parallel" and scenario.model.sensing_range is None:
+        return "sequential", (
+            "team.planning: parallel needs a finite model.sensing_range; without one every "
+            "robot interacts, so the robots plan sequentially"
+        )
+    return scenario.team.planning, None
 
 
 def _estimate_phase(transport, radio, world, alive, t, rng, counts, scenario, previous):
@@ -178,6 +199,12 @@ def _estimate_phase(transport, radio, world, alive, t, rng, counts, scenario, pr
     transport.exchange({i: Sensed(t, _readings(z, i, t, alive)) for i in live})
     hops = scenario.team.max_hops or max(len(live) - 1, 1)
     inbox, used = _sub_rounds(transport, radio, world, alive, t, "estimate", counts, hops)
+    if scenario.team.estimation == "consensus":  # the packets were the inputs alone
+        rounds = scenario.team.consensus_rounds
+        inbox, fused = _sub_rounds(
+            transport, radio, world, alive, t, "consensus", counts, rounds, inbox
+        )
+        used += fused
     answers = transport.exchange({i: EndPhase(t, "estimate", inbox[i]) for i in live})
     return {i: answers.get(i) or previous[i] for i in live}, used
 
@@ -202,11 +229,12 @@ def _plan_rounds(scenario: Scenario, live: int) -> int:
     return 1 + live * hops
 
 
-def _sub_rounds(transport, radio, world, alive, step, phase, counts, max_rounds):
+def _sub_rounds(transport, radio, world, alive, step, phase, counts, max_rounds, inbox=None):
     """Run a phase's sub-rounds until nothing is left to send (and, planning, every robot
-    has decided) or max_rounds; returns the last deliveries and the sub-rounds used."""
+    has decided) or max_rounds; ``inbox`` what the first sub-round delivers (what the
+    last phase left undelivered). Returns the last deliveries and the sub-rounds used."""
     live = np.flatnonzero(alive).tolist()
-    inbox: dict[int, list] = {i: [] for i in live}
+    inbox = inbox or {i: [] for i in live}
     for r in range(1, max_rounds + 1):
         answers = transport.exchange({i: Round(step, phase, r, inbox[i]) for i in live})
         broadcasts = {i: a.records for i, a in answers.items() if a is not None}
@@ -341,7 +369,14 @@ def _spread(estimates: np.ndarray) -> float:
     return float(np.nanmax(distance)) if np.isfinite(distance).any() else 0.0
 
 
-def _network_row(t, alive, sub_rounds, counts, reports, wall_ms, timeouts, transport_bytes):
+def _colours(actions) -> int:
+    """The most colours a robot's interaction graph had (parallel planning; else 0)."""
+    return max((a.colours for a in actions.values() if a is not None), default=0)
+
+
+def _network_row(t, alive, rounds, counts, reports, wall_ms, timeouts, transport_bytes):
+    """rounds: the step's sub-rounds, those of its planning phase, and the colours."""
+    sub_rounds, plan_sub_rounds, colours = rounds
     live = np.flatnonzero(alive)
     n = alive.size
     m = len(next(iter(reports.values())).target_mean)
@@ -350,6 +385,8 @@ def _network_row(t, alive, sub_rounds, counts, reports, wall_ms, timeouts, trans
         "step": t,
         "live_robots": int(live.size),
         "sub_rounds": sub_rounds,
+        "plan_sub_rounds": plan_sub_rounds,
+        "colours": colours,
         "messages_sent": counts.messages_sent,
         "messages_delivered": counts.messages_delivered,
         "messages_dropped": counts.messages_dropped,
@@ -435,7 +472,7 @@ class _TeamHistory:
             "network": self.network[-1],
         }
 
-    def result(self, scenario, extras, faults, transport, posterior0) -> RunResult:
+    def result(self, scenario, extras, faults, transport, posterior0, modes) -> RunResult:
         arrays = {
             k: (np.stack(v) if v else np.zeros((0, self.n, 2))) for k, v in self.lists.items()
         }
@@ -445,7 +482,7 @@ class _TeamHistory:
             metrics=self.metrics,
             backend_metrics=extras,
             network=self.network,
-            team={"faults": faults, "transport": transport, "arrays": team_arrays},
+            team={"faults": faults, "transport": transport, "arrays": team_arrays, **modes},
             posterior0=posterior0,
             **arrays,
         )

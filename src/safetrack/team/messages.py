@@ -14,7 +14,18 @@ Between the robots (carried by the radio, counted in network.csv):
   (its readings of those robots, one row each, the robot sensor's h), ``target_ids`` and
   ``target_z`` (likewise for targets, the target sensor's h), ``u`` [ux, uy].
 - :class:`Choice` -- a robot's decision in the distributed greedy (``team.planning:
-  sequential``): the index of its candidate input and the input itself.
+  sequential`` or ``parallel``): the index of its candidate input and the input itself.
+- :class:`Turn` -- under ``parallel``, the colour a robot gave itself this step (it
+  decides after the interacting robots with a smaller (colour, robot) pair).
+- :class:`Consensus` -- a robot's information pairs in consensus round ``round``
+  (``team.estimation: consensus``, :mod:`safetrack.team.consensus`): ``members`` (the
+  robots of its robot block, in state order), ``degree`` (robots it heard in its last
+  round), the prior and novel pairs of the robot block and of every target, and the
+  weight of each robot's novel information (``weight_robots``, ``weights``). Matrices
+  and vectors are arrays (below).
+
+An array is a map ``{"dtype": "<f8", "shape": [...], "data": <bytes>}``: little-endian
+IEEE doubles in C order.
 
 Between the world (simulation only) and one robot node, in order each step:
 
@@ -25,9 +36,11 @@ Between the world (simulation only) and one robot node, in order each step:
    :class:`Action` (its input u for the step).
 3. :class:`Sensed`: the robot's own readings of the step (a :class:`Packet` without
    ``u``); the node answers :class:`Ack`.
-4. :class:`Round` / :class:`Broadcast` ``phase="estimate"``, then :class:`EndPhase`: the
-   node answers :class:`Report` (its belief after the update: telemetry for the metrics,
-   never seen by other robots).
+4. :class:`Round` / :class:`Broadcast` ``phase="estimate"`` (flooding the packets; under
+   consensus the packets carry only the inputs), then under consensus ``phase="consensus"``
+   (``round`` = 1..L: :class:`Consensus` records), then :class:`EndPhase`: the node
+   answers :class:`Report` (its belief after the update: telemetry for the metrics, never
+   seen by other robots).
 
 Before the first step :class:`Briefing` (the mission: scenario, the common prior, the
 team), then, unless ``scenario.sense_before_moving`` is off, step 0: items 3 and 4 alone
@@ -47,7 +60,8 @@ import numpy as np
 
 from safetrack.errors import SafetrackError
 
-VERSION = 2  # 2: Report carries the GPS screen (reference 8)
+# 2: Report carries the GPS screen (reference 8); 3: Consensus, Turn, arrays (7.4)
+VERSION = 3
 
 
 class MessageError(SafetrackError):
@@ -77,6 +91,32 @@ class Choice:
     u_des: list[float]  # that candidate, m
 
 
+@dataclass(frozen=True)
+class Turn:
+    origin: int
+    step: int
+    colour: int  # its colour in its own colouring of the interaction graph
+
+
+@dataclass(frozen=True)
+class Consensus:
+    origin: int
+    step: int
+    round: int
+    degree: int
+    members: list[int]
+    prior_robots: np.ndarray  # (2N, 2N) information, m^-2
+    prior_robots_vector: np.ndarray  # (2N,) information vector, m^-1
+    novel_robots: np.ndarray
+    novel_robots_vector: np.ndarray
+    prior_targets: np.ndarray  # (M, d, d)
+    prior_targets_vector: np.ndarray  # (M, d)
+    novel_targets: np.ndarray
+    novel_targets_vector: np.ndarray
+    weight_robots: list[int]
+    weights: list[float]
+
+
 # -- world <-> node ----------------------------------------------------------------------
 
 
@@ -94,7 +134,7 @@ class Briefing:
 @dataclass(frozen=True)
 class Round:
     step: int
-    phase: str  # "plan" | "estimate"
+    phase: str  # "plan" | "estimate" | "consensus"
     round: int  # 1, 2, ...
     inbox: list = field(default_factory=list)  # Packets and Choices, in delivery order
 
@@ -145,6 +185,7 @@ class Action:
     qp_scale: float
     qp_slack: float
     qp_active: str
+    colours: int = 0  # parallel planning: the colours of its interaction graph
 
 
 @dataclass(frozen=True)
@@ -173,6 +214,8 @@ RECORDS = {
     for cls in (
         Packet,
         Choice,
+        Turn,
+        Consensus,
         Briefing,
         Round,
         EndPhase,
@@ -186,6 +229,25 @@ RECORDS = {
     )
 }
 _NESTED = {"inbox", "records", "readings"}  # fields that hold records
+_DTYPE = "<f8"
+
+
+def _array_to_wire(value: np.ndarray) -> dict:
+    value = np.ascontiguousarray(value, dtype=_DTYPE)
+    return {"dtype": _DTYPE, "shape": list(value.shape), "data": value.tobytes()}
+
+
+def _array_from_wire(value: Any) -> np.ndarray:
+    if not isinstance(value, dict) or value.get("dtype") != _DTYPE:
+        raise MessageError(f"not an array of {_DTYPE}: {type(value).__name__}")
+    try:
+        return np.frombuffer(value["data"], dtype=_DTYPE).reshape(value["shape"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise MessageError(f"not an array: {error}") from None
+
+
+def _array_fields(cls) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls) if f.type == "np.ndarray"}
 
 
 def to_wire(record: Any) -> dict:
@@ -195,6 +257,8 @@ def to_wire(record: Any) -> dict:
         value = getattr(record, f.name)
         if f.name in _NESTED:
             value = [to_wire(r) for r in value] if isinstance(value, list) else to_wire(value)
+        elif f.type == "np.ndarray":
+            value = _array_to_wire(value)
         elif isinstance(value, np.ndarray):
             value = value.tolist()
         out[f.name] = value
@@ -213,6 +277,8 @@ def from_wire(data: Any) -> Any:
         values[name] = (
             [from_wire(r) for r in value] if isinstance(value, list) else from_wire(value)
         )
+    for name in _array_fields(cls) & values.keys():
+        values[name] = _array_from_wire(values[name])
     try:
         return cls(**values)
     except TypeError as error:

@@ -16,6 +16,7 @@ of a Gaussian).
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -28,13 +29,16 @@ from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements
 from safetrack.planning import PlanningProblem, get_planner
 from safetrack.planning.candidates import closed_loop_inputs
+from safetrack.planning.greedy import colour_turns, interaction_distance
 from safetrack.safety.cbf import SafetyFilter
+from safetrack.team import consensus
 from safetrack.team.messages import (
     Ack,
     Action,
     Briefing,
     Broadcast,
     Choice,
+    Consensus,
     EndPhase,
     Lost,
     Packet,
@@ -42,6 +46,7 @@ from safetrack.team.messages import (
     Round,
     Sensed,
     Stop,
+    Turn,
 )
 
 
@@ -66,6 +71,11 @@ class RobotNode:
         # packet did not arrive uses this guess instead of the input it applied.
         self.u_team = np.zeros((len(self.members), 2))
         self.pending_lost: set[int] = set()
+        # Consensus estimation: this step's information state, the robots heard in the
+        # last round (the Metropolis weights' degree) and the GPS screen of its update.
+        self.state: consensus.InformationState | None = None
+        self.degree = 0
+        self.screened = None
         self.step = 0
         self._new_step(0)
         self._configure()
@@ -88,7 +98,12 @@ class RobotNode:
             readings = event.readings
             own = Packet(**{**readings.__dict__, "u": self.u_applied.tolist()})
             self.packets[self.robot] = own
-            self.unsent.append(own)
+            if self.scenario.team.estimation == "consensus":  # only its input goes out
+                self.unsent.append(
+                    Packet(readings.origin, readings.step, None, [], [], [], [], own.u)
+                )
+            else:
+                self.unsent.append(own)
             return [Ack(self.robot, f"sensed {event.step}")]
         if isinstance(event, Lost):
             # Membership changes take effect at the next step: a death noticed mid-step
@@ -121,13 +136,26 @@ class RobotNode:
         self.candidates = closed_loop_inputs(s.planner.candidates, s.robots.u_max)
         self.hops = s.team.max_hops or max(len(self.members) - 1, 1)
         self.position = index[self.robot]
+        # parallel needs a finite sensing range; without one every robot interacts and
+        # colour-parallel planning is the sequential one (reference 7.4).
+        self.interaction = interaction_distance(s.model.sensing_range, self.candidates)
+        self.planning = s.team.planning
+        if self.planning == "parallel" and self.interaction is None:
+            self.planning = "sequential"
+        if self.planning == "parallel" and s.team.max_hops is None:
+            # A choice must reach the robots within the interaction distance D; on a
+            # connected team a hop covers about half the radio range or more.
+            self.hops = math.ceil(2 * self.interaction / s.safety.comm_range)
 
     def _new_step(self, step: int) -> None:
         self.step = step
         self.packets: dict[int, Packet] = {}
         self.choices: dict[int, Choice] = {}
+        self.turns: dict[int, int] = {}  # parallel: robot -> the colour it announced
         self.unsent: list = []
+        self.heard: list[Consensus] = []
         self.plan_ms = 0.0
+        self.estimate_ms = 0.0
         self.decided = False
 
     def _lose(self, robot: int) -> None:
@@ -161,11 +189,15 @@ class RobotNode:
                 self._lose(robot)
             self.pending_lost.clear()
             self._new_step(event.step)
-            if self.scenario.team.planning == "replicated":
+            if self.planning == "replicated":
                 self._plan_replicated()
+            elif self.planning == "parallel":
+                self._colour()
         self._absorb(event.step, event.inbox)
         if event.phase == "plan" and not self.decided and self._my_turn(event.round):
             self._decide()
+        if event.phase == "consensus":
+            self._consensus_round(event.round)
         records, self.unsent = self.unsent, []
         done = self.decided if event.phase == "plan" else True
         return Broadcast(self.robot, event.step, event.phase, event.round, records, done)
@@ -175,10 +207,15 @@ class RobotNode:
         for record in inbox:
             if record.step != step or record.origin not in self.members:
                 continue
-            held = self.packets if isinstance(record, Packet) else self.choices
+            if isinstance(record, Consensus):  # averaged, never relayed
+                if record.members == self.members:
+                    self.heard.append(record)
+                continue
+            held = {Packet: self.packets, Choice: self.choices, Turn: self.turns}[type(record)]
             if record.origin not in held:
-                held[record.origin] = record
-                self.unsent.append(record)
+                held[record.origin] = record.colour if isinstance(record, Turn) else record
+                if self._relays(record):
+                    self.unsent.append(record)
 
     # -- planning -------------------------------------------------------------------------
     def _problem(self) -> PlanningProblem:
@@ -196,20 +233,76 @@ class RobotNode:
         self.plan_ms += plan.time_ms
         self.decided = True
 
+    def _relays(self, record) -> bool:
+        """Flooding relays every new record, except that under parallel planning a choice
+        goes only as far as the robots it can interact with (within the interaction
+        distance of its origin, on this robot's estimates)."""
+        if isinstance(record, Packet):  # (under consensus: its input only)
+            return True
+        if self.planning == "parallel":
+            mean = self.belief.robot_mean
+            gap = mean[self.members.index(record.origin)] - mean[self.position]
+            return float(gap @ gap) <= self.interaction**2
+        return True
+
     def _fixed(self) -> dict[int, int]:
         """The received choices, by state position."""
         return {self.members.index(o): c.candidate for o, c in self.choices.items()}
 
+    def _colour(self) -> None:
+        """Parallel: colour the interaction graph on this robot's estimates (greedy, in
+        member order) and announce its own colour (a Turn, relayed as far as choices).
+
+        A robot waits for the interacting robots whose (announced colour, index) is
+        smaller than its own: with equal beliefs those of lower colours, in colour order
+        (exactly the centralized schedule of :func:`colour_turns`). When beliefs differ
+        (consensus) two robots may colour differently, but the announced pairs order every
+        robot the same way, so no two robots ever wait for each other."""
+        colours, _ = colour_turns(self.belief.robot_mean, self.interaction)
+        gap = self.belief.robot_mean - self.belief.robot_mean[self.position]
+        near = np.einsum("nk,nk->n", gap, gap) <= self.interaction**2
+        near[self.position] = False
+        self.view_colours = colours
+        self.near = np.flatnonzero(near).tolist()
+        self.colour = int(colours[self.position])
+        self.colours_used = int(colours.max()) + 1
+        self.turns[self.robot] = self.colour
+        self.unsent.append(Turn(self.robot, self.step, self.colour))
+
+    def _earlier(self) -> tuple[list[int], bool]:
+        """Parallel: the robots (state positions) this one waits for, in the order they
+        decide, and whether every interacting robot's colour has been announced."""
+        key = lambda k: (  # noqa: E731
+            self.turns.get(self.members[k], int(self.view_colours[k])),
+            self.members[k],
+        )
+        mine = (self.colour, self.robot)
+        earlier = sorted((k for k in self.near if key(k) < mine), key=key)
+        return earlier, all(self.members[k] in self.turns for k in self.near)
+
     def _my_turn(self, round_: int) -> bool:
-        """Sequential greedy: decide once every earlier robot's choice is here, or at this
-        robot's deadline (1 + its position x the hop bound: with a connected team and no
-        loss the choices are here by then), computing the missing ones itself."""
-        earlier = self.members[: self.position]
-        return all(o in self.choices for o in earlier) or round_ >= 1 + self.position * self.hops
+        """Distributed greedy: decide once the choices of every robot that decides before
+        this one (sequential: robots 0..i-1; parallel: see :meth:`_colour`) are here, or at
+        this robot's deadline (1 + its position, or colour, x the hop bound: with a
+        connected team and no loss the choices are here by then), computing the missing
+        ones itself."""
+        if self.planning == "parallel":
+            earlier, announced = self._earlier()
+            earlier, turn = [self.members[k] for k in earlier], self.colour
+        else:
+            earlier, turn, announced = self.members[: self.position], self.position, True
+        ready = announced and all(o in self.choices for o in earlier)
+        return ready or round_ >= 1 + turn * self.hops
 
     def _decide(self) -> None:
         start = time.perf_counter()
-        chosen, _ = self.planner.rounds(self._problem(), self._fixed(), last=self.position)
+        if self.planning == "parallel":  # Algorithm 1 over the robots before it, then it
+            earlier, _ = self._earlier()
+            fixed = {k: c for k, c in self._fixed().items() if k in earlier}
+            order = [*earlier, self.position]
+            chosen, _ = self.planner.rounds(self._problem(), fixed, order=order)
+        else:
+            chosen, _ = self.planner.rounds(self._problem(), self._fixed(), last=self.position)
         k = int(chosen[self.position])
         choice = Choice(self.robot, self.step, k, self.candidates[k].tolist())
         self.choices[self.robot] = choice
@@ -218,14 +311,24 @@ class RobotNode:
         self.plan_ms += 1e3 * (time.perf_counter() - start)
 
     def _act(self) -> Action:
-        if self.scenario.team.planning == "sequential":
+        if self.planning == "sequential":
             start = time.perf_counter()  # every robot's input: received, else its own round
             chosen, _ = self.planner.rounds(self._problem(), self._fixed())
             self.u_des = self.candidates[chosen]
             self.plan_ms += 1e3 * (time.perf_counter() - start)
-        safe = self.safety.filter(self.belief.robot_mean, self.belief.robot_cov, self.u_des)
-        self.u_team = safe.u
-        self.u_applied = safe.u[self.position].copy()
+        elif self.planning == "parallel":  # the received choices; the others stay put
+            self.u_des = np.zeros((len(self.members), 2))
+            for k, c in self._fixed().items():
+                self.u_des[k] = self.candidates[c]
+        local = self._neighbourhood()
+        rows = np.stack([2 * local, 2 * local + 1], axis=1).ravel()
+        b = self.belief
+        safe = self.safety.filter(
+            b.robot_mean[local], b.robot_cov[np.ix_(rows, rows)], self.u_des[local]
+        )
+        self.u_team = self.u_des.copy()  # its guess of what the others apply
+        self.u_team[local] = safe.u
+        self.u_applied = safe.u[int(np.flatnonzero(local == self.position)[0])].copy()
         return Action(
             origin=self.robot,
             step=self.step,
@@ -238,10 +341,102 @@ class RobotNode:
             qp_scale=safe.scale,
             qp_slack=safe.slack_max,
             qp_active=";".join(safe.active),
+            colours=self.colours_used if self.planning == "parallel" else 0,
         )
 
+    def _neighbourhood(self) -> np.ndarray:
+        """The robots (state positions) whose safety this robot's filter covers. Flood:
+        the whole team (every belief is the centralized one). Consensus: a belief is good
+        only near its robot, so the robots within ``team.horizon`` of it that its
+        estimated radio graph (within that disc) connects to it; the filter keeps that
+        graph connected and its robots apart."""
+        n = len(self.members)
+        if self.scenario.team.estimation != "consensus":
+            return np.arange(n)
+        comm = self.scenario.safety.comm_range
+        horizon = self.scenario.team.horizon or 2 * comm
+        mean = self.belief.robot_mean
+        gap = mean[:, None] - mean[None]
+        distance2 = np.einsum("ijk,ijk->ij", gap, gap)
+        inside = distance2[self.position] <= horizon**2
+        linked = (distance2 <= comm**2) & inside[:, None] & inside[None]
+        reached = np.zeros(n, dtype=bool)
+        reached[self.position] = True
+        frontier = reached.copy()
+        while frontier.any():  # breadth-first over the estimated radio graph
+            frontier = linked[frontier].any(axis=0) & ~reached
+            reached |= frontier
+        return np.flatnonzero(reached)
+
     # -- estimation -----------------------------------------------------------------------
+    def _local_update(self) -> None:
+        """Consensus: the update with this robot's own readings, kept as the rounds'
+        starting state. The prediction uses the inputs the robots applied (flooded before
+        the rounds); a robot whose input did not arrive is predicted by this robot's own
+        safety filter's input for it, with the error of that guess as extra process
+        noise: variance u_max^2 / 4 per axis (an input uniform over |u| <= u_max)."""
+        start = time.perf_counter()
+        z = self._measurements()
+        predicted = self.belief
+        if self.step > 0:  # step 0 is the measurement before the first move
+            u = self.u_team.copy()
+            for o, packet in self.packets.items():
+                u[self.members.index(o)] = packet.u
+            predicted = self.estimator.predict(self.belief, u)
+            unknown = np.ones(len(self.members), dtype=bool)
+            unknown[[self.members.index(o) for o in self.packets]] = False
+            guess_var = np.repeat(unknown, 2) * self.scenario.robots.u_max**2 / 4
+            cov = predicted.robot_cov + np.diag(guess_var)
+            predicted = Belief(
+                predicted.robot_mean, cov, predicted.target_mean, predicted.target_cov
+            )
+        predicted, z, self.screened = self.gate.screen(predicted, z)
+        posterior = self.estimator.update(predicted, z)
+        self.state = consensus.local_state(self.robot, predicted, posterior)
+        self.estimate_ms = 1e3 * (time.perf_counter() - start)
+
+    def _consensus_round(self, round_: int) -> None:
+        """Round 1 starts from the local update, later rounds from the average of what
+        the neighbours sent in the last; each then sends this robot's state."""
+        if round_ == 1:
+            self._local_update()
+        start = time.perf_counter()
+        if round_ > 1:
+            self._average()
+        s = self.state
+        self.unsent.append(
+            Consensus(
+                origin=self.robot,
+                step=self.step,
+                round=round_,
+                degree=self.degree,
+                members=list(self.members),
+                **{name: getattr(s, name) for name in consensus.InformationState.ARRAYS},
+                weight_robots=sorted(s.weights),
+                weights=[s.weights[r] for r in sorted(s.weights)],
+            )
+        )
+        self.estimate_ms += 1e3 * (time.perf_counter() - start)
+
+    def _average(self) -> None:
+        received = [
+            (
+                consensus.InformationState(
+                    **{name: getattr(r, name) for name in consensus.InformationState.ARRAYS},
+                    weights=dict(zip(r.weight_robots, r.weights, strict=True)),
+                ),
+                r.degree,
+            )
+            for r in sorted(self.heard, key=lambda r: r.origin)  # canonical order
+        ]
+        self.degree = len(received)
+        priors = self.scenario.team.consensus_priors
+        self.state = consensus.average(self.state, received, self.degree, priors)
+        self.heard = []
+
     def _estimate(self) -> Report:
+        if self.state is not None:
+            return self._fuse()
         start = time.perf_counter()
         u = self.u_team.copy()
         for o, packet in self.packets.items():
@@ -252,6 +447,21 @@ class RobotNode:
             self.estimator, self.gate, self.belief, z, u if self.step > 0 else None
         )
         self.gps_used = screened.used
+        return self._report(1e3 * (time.perf_counter() - start), screened)
+
+    def _fuse(self) -> Report:
+        """Consensus: the last round's average, then the fused belief."""
+        start = time.perf_counter()
+        self._average()
+        self.belief = consensus.fused_belief(self.state)
+        self.state = None
+        # Other robots' fixes reach their own filters, not this one: the plan counts them
+        # as the scenario's model does; this robot's own as its gate decided.
+        self.gps_used = np.ones(len(self.members), dtype=bool)
+        self.gps_used[self.position] = self.screened.used[self.position]
+        return self._report(self.estimate_ms + 1e3 * (time.perf_counter() - start), self.screened)
+
+    def _report(self, estimate_ms: float, screened) -> Report:
         b = self.belief
         return Report(
             origin=self.robot,
@@ -261,7 +471,7 @@ class RobotNode:
             robot_cov=b.robot_cov.tolist(),
             target_mean=b.target_mean.tolist(),
             target_cov=b.target_cov.tolist(),
-            estimate_ms=1e3 * (time.perf_counter() - start),
+            estimate_ms=estimate_ms,
             packets=len(self.packets),
             gps_used=screened.used.tolist(),
             gps_rejected=int(screened.rejected.sum()),

@@ -1,0 +1,245 @@
+"""Team mode at scale (reference 7.4): colour-parallel planning against Algorithm 1 in the
+colour order, consensus on information (no reading counted twice, consistent beliefs),
+and the built-in team-n20m20-range run end to end."""
+
+import numpy as np
+import pytest
+from problems import RANGE_LIMITED, random_problem, spread
+
+from safetrack.config import Scenario, WeightsConfig, load_scenario
+from safetrack.estimation import planning_model
+from safetrack.estimation.belief import Belief
+from safetrack.models import SystemModel
+from safetrack.planning import PlanningProblem
+from safetrack.planning.candidates import closed_loop_inputs
+from safetrack.planning.greedy import (
+    GreedyPlanner,
+    colour_order,
+    colour_parallel,
+    interaction_colours,
+    interaction_distance,
+)
+from safetrack.team import consensus
+from safetrack.team.launch import run_team
+
+
+def target_only(problem):
+    planner = problem.planner.model_copy(update={"weights": WeightsConfig(robots=0.0)})
+    return PlanningProblem(problem.belief, problem.model, planner, problem.candidates)
+
+
+def test_colours_are_proper_and_bounded_by_the_density_not_the_team_size():
+    """Greedy colouring uses at most (largest number of interacting robots) + 1 colours,
+    which at a fixed density does not grow with N (measured: 14 colours at N = 160 and at
+    N = 640 for team-n20m20-range's density)."""
+    rng = np.random.default_rng(0)
+    for n in (10, 40, 160, 640):
+        positions = rng.uniform(0, np.sqrt(180.0 * n), (n, 2))  # team-n20m20-range density
+        colours = interaction_colours(positions, 28.0)
+        gap = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+        same = (colours[:, None] == colours[None]) & ~np.eye(n, dtype=bool)
+        assert np.all(gap[same] > 28.0)  # no two interacting robots share a colour
+        most_interacting = int(((gap <= 28.0).sum(axis=1) - 1).max())
+        assert colours.max() + 1 <= most_interacting + 1
+    assert colours.max() + 1 < 30 < n / 20
+    assert interaction_colours(positions[:5], None).tolist() == [0, 1, 2, 3, 4]
+
+
+@pytest.mark.parametrize("name", ["default", "constant_velocity", "bearing_only_targets"])
+def test_parallel_is_algorithm_1_in_colour_order_on_the_target_part(name):
+    """Robots of one colour share no target, so on f's target part colour-parallel greedy
+    is exactly Algorithm 1 run centrally in the colour order: controls equal, f to 1e-12.
+    (The robot part couples every robot through tr of a dense inverse; how often that
+    changes a choice is measured by `safetrack bench --sections team-scale`.)"""
+    config = random_problem(np.random.default_rng(0), 1, 1).planner
+    planner = GreedyPlanner(config)
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        problem = spread(random_problem(rng, 14, 10, model=RANGE_LIMITED[name]), rng, 24.0)
+        distance = interaction_distance(4.0, problem.candidates)
+        assert distance == pytest.approx(2 * (4.0 + 1.5))
+        colours = interaction_colours(problem.belief.robot_mean, distance)
+        order = colour_order(colours)
+        targets = target_only(problem)
+        chosen, got_colours = colour_parallel(planner, targets)
+        expected, values = planner.rounds(targets, order=order)
+        np.testing.assert_array_equal(got_colours, colours)
+        np.testing.assert_array_equal(chosen, expected)
+        objective = targets.objective()
+        f = objective.evaluate((problem.belief.robot_mean + problem.candidates[chosen])[None])
+        assert f.total[0] == pytest.approx(values.total[0], rel=1e-12)
+    assert colours.max() + 1 < 14
+
+
+def n20(steps, **team) -> Scenario:
+    data = load_scenario("team-n20m20-range", steps=steps).model_dump(mode="json")
+    data["team"].update(team)
+    return Scenario.model_validate(data)
+
+
+def planned_problem(result, t) -> PlanningProblem:
+    """The problem every robot planned step t on (flood: all beliefs are the same)."""
+    s = result.scenario
+    belief = (
+        result.posterior0
+        if t == 1
+        else Belief(  # row 0 holds the prior
+            result.est_robots[t - 1],
+            result.robot_cov[t - 1],
+            result.est_targets[t - 1],
+            result.target_cov[t - 1],
+        )
+    )
+    model = planning_model(SystemModel.from_config(s.model, s.dt), result.gps_used[t - 1])
+    return PlanningProblem(
+        belief, model, s.planner, closed_loop_inputs(s.planner.candidates, s.robots.u_max)
+    )
+
+
+@pytest.mark.parametrize("robot_weight", [0.0, 1.0])
+def test_distributed_parallel_planning_equals_its_reference(robot_weight):
+    """The robots, each deciding in its colour's sub-round with the choices it received
+    over the radio, choose what colour_parallel computes in one place; with the targets
+    alone that is Algorithm 1 in the colour order. Fewer planning sub-rounds than
+    sequential planning needs."""
+    scenario = n20(4, estimation="flood", planning="parallel")
+    planner = scenario.planner.model_copy(update={"weights": WeightsConfig(robots=robot_weight)})
+    scenario = scenario.model_copy(update={"planner": planner})
+    result = run_team(scenario)
+    greedy = GreedyPlanner(scenario.planner)
+    for t in range(1, scenario.steps + 1):
+        assert result.network[t]["belief_spread_robots"] == 0.0  # the premise: flood
+        problem = planned_problem(result, t)
+        chosen, colours = colour_parallel(greedy, problem)
+        np.testing.assert_array_equal(result.u_des[t - 1], problem.candidates[chosen])
+        if robot_weight == 0.0:
+            expected, _ = greedy.rounds(problem, order=colour_order(colours))
+            np.testing.assert_array_equal(chosen, expected)
+        assert result.network[t]["colours"] == colours.max() + 1 < 20
+    sequential = run_team(n20(4, estimation="flood", planning="sequential"))
+    assert sum(r["plan_sub_rounds"] for r in result.network) < sum(
+        r["plan_sub_rounds"] for r in sequential.network
+    )
+
+
+def test_parallel_without_a_sensing_range_plans_sequentially(tmp_path, capsys):
+    from safetrack.cli import main
+
+    result = run_team(load_scenario("paper-n4m5", steps=6))
+    data = load_scenario("paper-n4m5", steps=6).model_dump(mode="json")
+    data["team"]["planning"] = "parallel"
+    path = tmp_path / "s.json"
+    path.write_text(__import__("json").dumps(data))
+    out = tmp_path / "out"
+    assert main(["team", str(path), "--out", str(out), "--no-animation"]) == 0
+    captured = capsys.readouterr()
+    assert "parallel needs a finite model.sensing_range" in captured.err
+    assert "sequential" in captured.out
+    summary = __import__("json").loads((out / "summary.json").read_text())
+    assert summary["team"]["planning"] == "sequential"
+    parallel = run_team(Scenario.model_validate(data))
+    np.testing.assert_array_equal(parallel.u, result.u)  # replicated = sequential greedy
+
+
+# -- consensus ---------------------------------------------------------------------------
+
+
+def random_state(rng, robot, n=3, m=2):
+    """A consistent-looking local state: SPD priors, PSD novel information."""
+
+    def spd(k, scale=1.0):
+        a = rng.standard_normal((k, k))
+        return scale * (np.eye(k) + a @ a.T / k)
+
+    def psd(k):
+        a = rng.standard_normal((k, 1))
+        return a @ a.T
+
+    return consensus.InformationState(
+        spd(2 * n),
+        rng.standard_normal(2 * n),
+        psd(2 * n),
+        rng.standard_normal(2 * n),
+        np.stack([spd(2, 0.1) for _ in range(m)]),
+        rng.standard_normal((m, 2)),
+        np.stack([psd(2) for _ in range(m)]),
+        rng.standard_normal((m, 2)),
+        {robot: 1.0},
+    )
+
+
+def test_metropolis_weights_are_convex():
+    for degree, others in ((0, []), (1, [1]), (3, [1, 5, 2]), (2, [0, 0])):
+        own, weights = consensus.metropolis(degree, others)
+        assert 0 < own <= 1 and all(w > 0 for w in weights)
+        assert own + sum(weights) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("priors", ["information", "metropolis"])
+def test_one_round_on_a_complete_graph_counts_every_reading_once(priors):
+    """Three robots that all hear each other, with the same prior: Metropolis weights are
+    1/3 each, omega = 3, and the fused information is the prior plus every robot's
+    novel information exactly once: the centralized update."""
+    rng = np.random.default_rng(1)
+    states = [random_state(rng, r) for r in range(3)]
+    same_prior = {name: getattr(states[0], name) for name in consensus.InformationState.ARRAYS}
+    states = [
+        consensus.InformationState(
+            **{**same_prior, **{k: getattr(s, k) for k in consensus.NOVEL}}, weights=s.weights
+        )
+        for s in states
+    ]
+    fused = consensus.average(states[0], [(s, 2) for s in states[1:]], 2, priors)
+    assert fused.weights == pytest.approx({0: 1 / 3, 1: 1 / 3, 2: 1 / 3})
+    belief = consensus.fused_belief(fused)
+    information = same_prior["prior_robots"] + sum(s.novel_robots for s in states)
+    vector = same_prior["prior_robots_vector"] + sum(s.novel_robots_vector for s in states)
+    np.testing.assert_allclose(np.linalg.inv(belief.robot_cov), information, rtol=1e-10)
+    np.testing.assert_allclose(
+        belief.robot_mean.ravel(), np.linalg.solve(information, vector), rtol=1e-10
+    )
+    targets = same_prior["prior_targets"] + sum(s.novel_targets for s in states)
+    np.testing.assert_allclose(np.linalg.inv(belief.target_cov), targets, rtol=1e-10)
+
+
+def test_rounds_on_a_chain_never_count_a_reading_twice():
+    """A chain 0 - 1 - 2 - 3 - 4, L rounds: omega times each robot's weight is at most 1
+    everywhere (exactly 1 for the most weighted), and alone a robot keeps its own update."""
+    rng = np.random.default_rng(2)
+    n = 5
+    states = [random_state(rng, r) for r in range(n)]
+    neighbours = {i: [j for j in (i - 1, i + 1) if 0 <= j < n] for i in range(n)}
+    degrees = [len(neighbours[i]) for i in range(n)]
+    for _ in range(4):
+        states = [
+            consensus.average(
+                states[i], [(states[j], degrees[j]) for j in neighbours[i]], degrees[i]
+            )
+            for i in range(n)
+        ]
+    for state in states:
+        omega = 1 / max(state.weights.values())
+        assert max(omega * w for w in state.weights.values()) == pytest.approx(1.0)
+        assert all(omega * w <= 1 + 1e-12 for w in state.weights.values())
+        assert sum(state.weights.values()) == pytest.approx(1.0)
+    alone = random_state(rng, 0)
+    belief = consensus.fused_belief(consensus.average(alone, [], 0))
+    np.testing.assert_allclose(
+        np.linalg.inv(belief.robot_cov), alone.prior_robots + alone.novel_robots, rtol=1e-10
+    )
+
+
+def test_consensus_run_on_team_n20m20_range_is_consistent_safe_and_local():
+    """The built-in scale scenario as shipped (consensus, L = 3, parallel, memory): the true
+    team connected and apart at every step from step 1, every robot's belief consistent
+    (mean NEES per dimension <= 1.5 for robots and targets from step 5), fewer colours
+    than robots."""
+    scenario = load_scenario("team-n20m20-range")
+    assert (scenario.team.estimation, scenario.team.planning) == ("consensus", "parallel")
+    result = run_team(scenario)
+    metrics, network = result.metrics[1:], result.network[1:]
+    assert min(m["lambda2_true"] for m in metrics) > 0
+    assert min(m["min_dist_true"] for m in metrics) > scenario.safety.d_min - 0.5
+    assert np.mean([m["nees_robots"] for m in result.metrics[5:]]) <= 1.5
+    assert np.mean([m["nees_targets"] for m in result.metrics[5:]]) <= 1.5
+    assert all(r["colours"] < 20 for r in network)
