@@ -288,9 +288,12 @@ class TeamConfig(Strict):
     # The weights of the prior pairs' average: Metropolis weights scaled by each pair's
     # information (per target, and once for the robot block), or Metropolis alone.
     consensus_priors: Literal["information", "metropolis"] = "information"
-    # consensus: a robot's safety filter covers the robots within this many metres of it
-    # that its estimated radio graph connects to it; None = 2 safety.comm_range.
+    # consensus: a robot keeps in its belief (and sends) only the robots and targets
+    # within this many metres of its estimate; None = the whole team.
     horizon: PositiveFloat | None = None
+    # consensus: its safety filter covers the robots within this many metres of it that
+    # its estimated radio graph connects to it; None = 2 safety.comm_range.
+    safety_radius: PositiveFloat | None = None
     # replicated: every robot plans for the team and keeps its row; sequential: Algorithm 1
     # distributed, robot i decides its own round once robots 0..i-1's choices reached it;
     # parallel: robots that cannot interact (farther apart than 2 (sensing_range + u_max))

@@ -41,6 +41,7 @@ RECORDS = [
         2,
         7,
         [0, 2],
+        [0],
         [[1.0, 2.0], [3.0, 4.0]],
         [[1.0, 0.0], [0.0, 1.0]],
         [[1.0, 2.0]],
@@ -109,7 +110,9 @@ def consensus_record() -> Consensus:
         "novel_targets": rng.standard_normal((3, 2, 2)),
         "novel_targets_vector": rng.standard_normal((3, 2)),
     }
-    return Consensus(1, 7, 2, 3, [0, 1], **arrays, weight_robots=[0, 1], weights=[0.5, 0.25])
+    return Consensus(
+        1, 7, 2, 3, [0, 1], [0, 2, 5], **arrays, weight_robots=[0, 1], weights=[0.5, 0.25]
+    )
 
 
 def test_consensus_arrays_round_trip_bit_for_bit_as_plain_maps():

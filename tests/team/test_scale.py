@@ -165,6 +165,8 @@ def random_state(rng, robot, n=3, m=2):
         np.stack([psd(2) for _ in range(m)]),
         rng.standard_normal((m, 2)),
         {robot: 1.0},
+        tuple(range(n)),
+        tuple(range(m)),
     )
 
 
@@ -185,7 +187,10 @@ def test_one_round_on_a_complete_graph_counts_every_reading_once(priors):
     same_prior = {name: getattr(states[0], name) for name in consensus.InformationState.ARRAYS}
     states = [
         consensus.InformationState(
-            **{**same_prior, **{k: getattr(s, k) for k in consensus.NOVEL}}, weights=s.weights
+            **{**same_prior, **{k: getattr(s, k) for k in consensus.NOVEL}},
+            weights=s.weights,
+            robots=s.robots,
+            targets=s.targets,
         )
         for s in states
     ]

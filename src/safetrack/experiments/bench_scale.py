@@ -88,3 +88,71 @@ def format_scale_rows(rows: list[dict]) -> list[str]:
             f"N^{range_exponent(greedy, 'whole'):.2f}"
         )
     return lines
+
+
+def scale_scenario(n: int, steps: int, estimation: str, planning: str = "parallel", rounds=3):
+    """team-n20m20-range grown to n robots at its density: the robots on a grid 9 m apart,
+    n targets, one near each robot's slot."""
+    from safetrack.config import LayoutConfig, Scenario, layout_positions, load_scenario
+
+    data = load_scenario("team-n20m20-range", steps=steps).model_dump(mode="json")
+    grid = {"layout": "grid", "count": n, "spacing": 9.0, "center": [0.0, 0.0]}
+    slots = layout_positions(LayoutConfig(**grid))
+    rng = np.random.default_rng(n)
+    data["name"] = f"team-n{n}m{n}-range"
+    data["robots"]["initial"] = grid
+    # One target within 6 m (per axis) of every robot's slot: each is seen from the start.
+    data["targets"]["initial"] = (slots + rng.uniform(-6.0, 6.0, slots.shape)).tolist()
+    data["team"].update(estimation=estimation, planning=planning, consensus_rounds=rounds)
+    return Scenario.model_validate(data)
+
+
+def _run_row(section: str, result, extra: dict) -> dict:
+    """Medians over steps 2.. of a team run: per-robot compute (the slowest robot's plan,
+    safety filter and estimate), radio traffic per robot, sub-rounds; safety on the truth
+    from step 1; mean NEES and errors from step 5."""
+    metrics, network = result.metrics[2:], result.network[2:]
+    n = result.true_robots.shape[1]
+    live = np.array([r["live_robots"] for r in network])
+    median = lambda rows, key: float(np.median([r[key] for r in rows]))  # noqa: E731
+    compute = [r["plan_ms"] + r["safety_ms"] + r["estimate_ms"] for r in metrics]
+    late = result.metrics[5:]
+    return {
+        "section": section,
+        "N": n,
+        **extra,
+        "steps": result.scenario.steps,
+        "compute_ms": float(np.median(compute)),
+        "plan_ms": median(metrics, "plan_ms"),
+        "safety_ms": median(metrics, "safety_ms"),
+        "estimate_ms": median(metrics, "estimate_ms"),
+        "step_wall_ms": median(network, "step_wall_ms"),
+        "messages_per_robot": float(np.median([r["messages_sent"] for r in network] / live)),
+        "bytes_per_robot": float(np.median([r["bytes_delivered"] for r in network] / live)),
+        "sub_rounds": median(network, "sub_rounds"),
+        "plan_sub_rounds": median(network, "plan_sub_rounds"),
+        "colours": median(network, "colours"),
+        "min_lambda2_true": min(m["lambda2_true"] for m in result.metrics[1:]),
+        "min_dist_true": min(m["min_dist_true"] for m in result.metrics[1:]),
+        "nees_robots": float(np.mean([m["nees_robots"] for m in late])),
+        "nees_targets": float(np.mean([m["nees_targets"] for m in late])),
+        "sq_err_robots": float(np.mean([m["sq_err_robots"] for m in late])),
+        "sq_err_targets": float(np.mean([m["sq_err_targets"] for m in late])),
+        "trace_robots": float(np.mean([m["trace_robots"] for m in late])),
+        "trace_targets": float(np.mean([m["trace_targets"] for m in late])),
+    }
+
+
+def bench_team_scale(sizes=(10, 20, 50, 100), steps: int = 20, flood_up_to: int = 100):
+    """Per team size (memory transport, parallel planning): consensus (L = 3) and flood
+    side by side; per-robot compute, messages and bytes per robot per step, sub-rounds."""
+    from safetrack.team.launch import run_team
+
+    rows = []
+    for n in sizes:
+        for estimation in ("consensus", "flood"):
+            if estimation == "flood" and n > flood_up_to:
+                continue
+            result = run_team(scale_scenario(n, steps, estimation))
+            rows.append(_run_row("team_scale", result, {"estimation": estimation}))
+    return rows

@@ -112,6 +112,7 @@ def run_team(
                 1e3 * (time.perf_counter() - start),
                 0,
                 0,
+                m,
             ),
             gps_from=reports,
         )
@@ -165,6 +166,7 @@ def run_team(
                     1e3 * (time.perf_counter() - start),
                     timeouts_after - timeouts_before,
                     bytes_after - bytes_before,
+                    m,
                 ),
                 u,
                 actions,
@@ -262,6 +264,7 @@ def _prior_report(prior: Belief, robot: int) -> Report:
         robot,
         0,
         list(range(prior.n_robots)),
+        list(range(prior.n_targets)),
         prior.robot_mean.tolist(),
         prior.robot_cov.tolist(),
         prior.target_mean.tolist(),
@@ -306,7 +309,10 @@ def _metrics_row(t, reports, previous, actions, u, world, alive, comm_range) -> 
     true_robots, true_targets = world.robot_positions, world.target_positions
     rows = [
         estimate_metrics(
-            report_belief(reports[i]), true_robots[reports[i].members], true_targets, comm_range
+            report_belief(reports[i]),
+            true_robots[reports[i].members],
+            true_targets[reports[i].targets],
+            comm_range,
         )
         for i in live
     ]
@@ -358,7 +364,7 @@ def _estimates(reports, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
     targets = np.full((n, m, 2), np.nan)
     for i, report in reports.items():
         robots[i, report.members] = report.robot_mean
-        targets[i] = np.asarray(report.target_mean)[:, :2]
+        targets[i, report.targets] = np.asarray(report.target_mean)[:, :2]
     return robots, targets
 
 
@@ -374,12 +380,14 @@ def _colours(actions) -> int:
     return max((a.colours for a in actions.values() if a is not None), default=0)
 
 
-def _network_row(t, alive, rounds, counts, reports, wall_ms, timeouts, transport_bytes):
+def _network_row(
+    t, alive, rounds, counts, reports, wall_ms, timeouts, transport_bytes, world_targets
+):
     """rounds: the step's sub-rounds, those of its planning phase, and the colours."""
     sub_rounds, plan_sub_rounds, colours = rounds
     live = np.flatnonzero(alive)
     n = alive.size
-    m = len(next(iter(reports.values())).target_mean)
+    m = world_targets
     robots, targets = _estimates({i: reports[i] for i in live}, n, m)
     return {
         "step": t,
@@ -426,6 +434,12 @@ class _TeamHistory:
         rows = np.stack([2 * members, 2 * members + 1], axis=1).ravel()
         cov[np.ix_(rows, rows)] = reference.robot_cov
         robots, targets = _estimates({i: reports[i] for i in live}, n, self.m)
+        # The targets it does not hold (team.horizon) are NaN.
+        mean = np.asarray(reference.target_mean, dtype=float)
+        est_targets = np.full((self.m, mean.shape[1]), np.nan)
+        est_targets[reference.targets] = mean
+        target_cov = np.full((self.m, mean.shape[1], mean.shape[1]), np.nan)
+        target_cov[reference.targets] = np.asarray(reference.target_cov, dtype=float)
         screen = (gps_from or reports)[int(live[0])]
         gps_used = np.zeros(n, dtype=bool)
         gps_used[screen.members] = screen.gps_used
@@ -434,8 +448,8 @@ class _TeamHistory:
             ("true_targets", world.target_positions.copy()),
             ("est_robots", est),
             ("robot_cov", cov),
-            ("est_targets", np.asarray(reference.target_mean, dtype=float)),
-            ("target_cov", np.asarray(reference.target_cov, dtype=float)),
+            ("est_targets", est_targets),
+            ("target_cov", target_cov),
             ("gps_used", gps_used),
             ("alive", alive.copy()),
             ("beliefs_robots", robots),

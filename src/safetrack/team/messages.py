@@ -105,6 +105,7 @@ class Consensus:
     round: int
     degree: int
     members: list[int]
+    targets: list[int]  # the targets of its belief, in state order
     prior_robots: np.ndarray  # (2N, 2N) information, m^-2
     prior_robots_vector: np.ndarray  # (2N,) information vector, m^-1
     novel_robots: np.ndarray
@@ -193,6 +194,7 @@ class Report:
     origin: int
     step: int
     members: list[int]  # the robots its belief holds, in state order
+    targets: list[int]  # the targets its belief holds, in state order
     robot_mean: list[list[float]]
     robot_cov: list[list[float]]
     target_mean: list[list[float]]

@@ -57,6 +57,8 @@ class RobotNode:
         self.robot = briefing.robot
         self.scenario = Scenario.model_validate(briefing.scenario)
         self.members = list(briefing.members)
+        self.targets = list(range(len(briefing.target_mean)))  # the targets it holds
+        self.gone: set[int] = set()  # robots lost to membership (never held again)
         self.belief = Belief(
             np.asarray(briefing.robot_mean, dtype=float),
             np.asarray(briefing.robot_cov, dtype=float),
@@ -178,6 +180,7 @@ class RobotNode:
         self.gate.remove(i)
         self.gps_used = np.delete(self.gps_used, i)
         self.members.remove(robot)
+        self.gone.add(robot)
         self.packets.pop(robot, None)
         self.choices.pop(robot, None)
         self._configure()
@@ -208,8 +211,7 @@ class RobotNode:
             if record.step != step or record.origin not in self.members:
                 continue
             if isinstance(record, Consensus):  # averaged, never relayed
-                if record.members == self.members:
-                    self.heard.append(record)
+                self.heard.append(record)
                 continue
             held = {Packet: self.packets, Choice: self.choices, Turn: self.turns}[type(record)]
             if record.origin not in held:
@@ -347,14 +349,14 @@ class RobotNode:
     def _neighbourhood(self) -> np.ndarray:
         """The robots (state positions) whose safety this robot's filter covers. Flood:
         the whole team (every belief is the centralized one). Consensus: a belief is good
-        only near its robot, so the robots within ``team.horizon`` of it that its
-        estimated radio graph (within that disc) connects to it; the filter keeps that
-        graph connected and its robots apart."""
+        only near its robot, so the robots near it that its
+        estimated radio graph (within that disc, ``team.safety_radius``) connects to it;
+        the filter keeps that graph connected and its robots apart."""
         n = len(self.members)
         if self.scenario.team.estimation != "consensus":
             return np.arange(n)
         comm = self.scenario.safety.comm_range
-        horizon = self.scenario.team.horizon or 2 * comm
+        horizon = self.scenario.team.safety_radius or 2 * comm
         mean = self.belief.robot_mean
         gap = mean[:, None] - mean[None]
         distance2 = np.einsum("ijk,ijk->ij", gap, gap)
@@ -392,7 +394,9 @@ class RobotNode:
             )
         predicted, z, self.screened = self.gate.screen(predicted, z)
         posterior = self.estimator.update(predicted, z)
-        self.state = consensus.local_state(self.robot, predicted, posterior)
+        self.state = consensus.local_state(
+            self.robot, predicted, posterior, self.members, self.targets
+        )
         self.estimate_ms = 1e3 * (time.perf_counter() - start)
 
     def _consensus_round(self, round_: int) -> None:
@@ -411,6 +415,7 @@ class RobotNode:
                 round=round_,
                 degree=self.degree,
                 members=list(self.members),
+                targets=list(self.targets),
                 **{name: getattr(s, name) for name in consensus.InformationState.ARRAYS},
                 weight_robots=sorted(s.weights),
                 weights=[s.weights[r] for r in sorted(s.weights)],
@@ -424,6 +429,8 @@ class RobotNode:
                 consensus.InformationState(
                     **{name: getattr(r, name) for name in consensus.InformationState.ARRAYS},
                     weights=dict(zip(r.weight_robots, r.weights, strict=True)),
+                    robots=tuple(r.members),
+                    targets=tuple(r.targets),
                 ),
                 r.degree,
             )
@@ -432,7 +439,7 @@ class RobotNode:
         self.degree = len(received)
         priors = self.scenario.team.consensus_priors
         self.state = consensus.average(self.state, received, self.degree, priors)
-        self.heard = []
+        self.last_heard, self.heard = self.heard, []
 
     def _estimate(self) -> Report:
         if self.state is not None:
@@ -459,7 +466,95 @@ class RobotNode:
         # as the scenario's model does; this robot's own as its gate decided.
         self.gps_used = np.ones(len(self.members), dtype=bool)
         self.gps_used[self.position] = self.screened.used[self.position]
-        return self._report(self.estimate_ms + 1e3 * (time.perf_counter() - start), self.screened)
+        report = self._report(self.estimate_ms + 1e3 * (time.perf_counter() - start), self.screened)
+        start = time.perf_counter()
+        self._rehorizon(self.last_heard)
+        self.estimate_ms = 1e3 * (time.perf_counter() - start)  # counted in the next step
+        return report
+
+    def _rehorizon(self, heard: list[Consensus]) -> None:
+        """``team.horizon``: a robot keeps in its belief only the robots and targets
+        within the horizon of its own estimate (and known to within it). Bodies it holds
+        that are farther are
+        marginalised out (rows and columns dropped); bodies a neighbour holds within the
+        horizon (by the neighbour's estimate) that it lacks are added with the first such
+        neighbour's prior marginal, uncorrelated with the rest of its belief (it knows
+        nothing of the correlation; the next rounds' averages then relate them)."""
+        horizon = self.scenario.team.horizon
+        if horizon is None:
+            return
+        b = self.belief
+        me = b.robot_mean[self.position]
+
+        def near(mean, cov) -> bool:
+            """Within the horizon, and known to within it: a body whose position variance
+            exceeds horizon^2 (an unobserved target at its prior) is not known to be near
+            at all."""
+            gap = mean[:2] - me
+            return float(gap @ gap) <= horizon**2 and np.trace(cov[:2, :2]) <= horizon**2
+
+        robot_block = lambda cov, k: cov[2 * k : 2 * k + 2, 2 * k : 2 * k + 2]  # noqa: E731
+        keep = [
+            k
+            for k, r in enumerate(self.members)
+            if r == self.robot or near(b.robot_mean[k], robot_block(b.robot_cov, k))
+        ]
+        keep_targets = [
+            k for k in range(len(self.targets)) if near(b.target_mean[k], b.target_cov[k])
+        ]
+        added: dict[int, tuple] = {}
+        added_targets: dict[int, tuple] = {}
+        for record in sorted(heard, key=lambda r: r.origin):
+            cov = np.linalg.inv(record.prior_robots)
+            mean = (cov @ record.prior_robots_vector).reshape(-1, 2)
+            for k, r in enumerate(record.members):
+                new = r not in self.members and r not in self.gone and r not in added
+                if new and near(mean[k], robot_block(cov, k)):
+                    added[r] = (mean[k], robot_block(cov, k))
+            for k, t in enumerate(record.targets):
+                if t not in self.targets and t not in added_targets:
+                    t_cov = np.linalg.inv(record.prior_targets[k])
+                    t_mean = t_cov @ record.prior_targets_vector[k]
+                    if near(t_mean, t_cov):
+                        added_targets[t] = (t_mean, t_cov)
+        if (
+            len(keep) == len(self.members)
+            and len(keep_targets) == len(self.targets)
+            and not added
+            and not added_targets
+        ):
+            return
+        members = sorted([self.members[k] for k in keep] + list(added))
+        old = {r: k for k, r in enumerate(self.members)}
+        n = len(members)
+        robot_mean, robot_cov = np.zeros((n, 2)), np.zeros((2 * n, 2 * n))
+        kept = [k for k, r in enumerate(members) if r in old]
+        source = np.array([[2 * old[members[k]], 2 * old[members[k]] + 1] for k in kept]).ravel()
+        into = np.array([[2 * k, 2 * k + 1] for k in kept]).ravel()
+        robot_mean[kept] = b.robot_mean[[old[members[k]] for k in kept]]
+        robot_cov[np.ix_(into, into)] = b.robot_cov[np.ix_(source, source)]
+        for k, r in enumerate(members):
+            if r in added:
+                robot_mean[k] = added[r][0]
+                robot_cov[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = added[r][1]
+        targets = sorted([self.targets[k] for k in keep_targets] + list(added_targets))
+        old_t = {t: k for k, t in enumerate(self.targets)}
+        d = b.target_mean.shape[1]
+        target_mean, target_cov = np.zeros((len(targets), d)), np.zeros((len(targets), d, d))
+        for k, t in enumerate(targets):
+            if t in old_t:
+                target_mean[k], target_cov[k] = b.target_mean[old_t[t]], b.target_cov[old_t[t]]
+            else:
+                target_mean[k], target_cov[k] = added_targets[t]
+        self.belief = Belief(robot_mean, robot_cov, target_mean, target_cov)
+        carry = lambda values, fill: np.array(  # noqa: E731
+            [values[old[r]] if r in old else fill for r in members]
+        )
+        self.u_team = carry(self.u_team, np.zeros(2)).reshape(n, 2)
+        self.gps_used = carry(self.gps_used, True).astype(bool)
+        self.gate.rejected_in_row = carry(self.gate.rejected_in_row, 0).astype(int)
+        self.members, self.targets = members, targets
+        self._configure()
 
     def _report(self, estimate_ms: float, screened) -> Report:
         b = self.belief
@@ -467,6 +562,7 @@ class RobotNode:
             origin=self.robot,
             step=self.step,
             members=list(self.members),
+            targets=list(self.targets),
             robot_mean=b.robot_mean.tolist(),
             robot_cov=b.robot_cov.tolist(),
             target_mean=b.target_mean.tolist(),
@@ -482,6 +578,7 @@ class RobotNode:
         readings; a robot whose packet is missing contributes no measurement."""
         n, m = len(self.members), self.belief.n_targets
         index = {g: i for i, g in enumerate(self.members)}
+        target_index = {t: k for k, t in enumerate(self.targets)}
         m_r, m_t = len(self.model.robot_sensor.angular), len(self.model.target_sensor.angular)
         gps, gps_valid = np.zeros((n, 2)), np.zeros(n, dtype=bool)
         robots, robots_valid = np.zeros((n, n, m_r)), np.zeros((n, n), dtype=bool)
@@ -493,7 +590,7 @@ class RobotNode:
             for j, reading in zip(packet.robot_ids, packet.robot_z, strict=True):
                 if j in index:
                     robots[i, index[j]], robots_valid[i, index[j]] = reading, True
-            if packet.target_ids:
-                targets[i, packet.target_ids] = packet.target_z
-                targets_valid[i, packet.target_ids] = True
+            for t, reading in zip(packet.target_ids, packet.target_z, strict=True):
+                if t in target_index:
+                    targets[i, target_index[t]], targets_valid[i, target_index[t]] = reading, True
         return Measurements(gps, gps_valid, robots, robots_valid, targets, targets_valid)
