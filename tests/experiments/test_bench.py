@@ -18,10 +18,11 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
     expected = {
         "greedy", "qp", "step", "greedy_gap", "loop", "nees", "quadrotor", "safety",
         "gps-first-step", "gps-episodes", "team", "team_loss", "team_relay", "quadrotor_fidelity",
-        "serve", "cold_plan", "greedy_range",
+        "serve", "cold_plan", "greedy_range", "team_scale", "parallel_agreement",
+        "team_consensus",
     }  # fmt: skip
     assert sections == expected
-    assert len(SECTIONS) == 15  # loop-quadrotor prints "loop" rows with backend quadrotor
+    assert len(SECTIONS) == 17  # loop-quadrotor prints "loop" rows with backend quadrotor
     by = lambda name: [row for row in rows if row["section"] == name]  # noqa: E731
     assert {row["backend"] for row in by("loop")} == {"kinematic", "quadrotor"}
     greedy = by("greedy")[0]
@@ -44,5 +45,17 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
     assert 0 < serve["decision_median_ms"] < serve["median_ms"]  # the reply includes it
     for row in by("greedy_range"):
         assert row["same_choices"] and row["local"]["median_ms"] > 0
+    assert {(r["estimation"], r["horizon"]) for r in by("team_scale")} == {
+        ("consensus", 30.0),
+        ("consensus", None),
+        ("flood", None),
+    }
+    for row in by("team_scale") + by("team_consensus"):
+        assert row["min_lambda2_true"] > 0 and row["bytes_per_robot"] > 0
+        assert np.isfinite(row["nees_robots"]) and np.isfinite(row["nees_targets"])
+    assert by("parallel_agreement")[0]["robots"] == 20
+    assert {r["scenario"] for r in by("team_consensus")} == {
+        "team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5"
+    }  # fmt: skip
     (cold,) = by("cold_plan")
     assert 1e3 * cold["median_wall_s"] > cold["median_startup_ms"] > 0

@@ -435,11 +435,13 @@ def bench_safety(episodes: int = 200, steps: int = 30) -> list[dict]:
 
 def format_rows(rows: list[dict]) -> str:
     from safetrack.experiments.bench_gps import format_gps_row
-    from safetrack.experiments.bench_scale import format_scale_rows
+    from safetrack.experiments.bench_scale import SCALE_ROWS, format_scale_rows
     from safetrack.experiments.bench_team import format_team_row
 
     lines = format_scale_rows(rows)
     for row in rows:
+        if row["section"] in SCALE_ROWS:
+            continue
         if row["section"].startswith("team"):
             lines.append(format_team_row(row))
         elif row["section"].startswith("gps"):
@@ -574,6 +576,15 @@ SECTIONS = {
     "cold-plan": lambda quick: bench_cold_plan(2 if quick else 5),
     "greedy-range": lambda quick: _scale().bench_greedy_range(
         (25, 50) if quick else (25, 50, 100, 200, 400), repeats=3 if quick else 10
+    ),
+    "team-scale": lambda quick: (
+        _scale().bench_team_scale((10,) if quick else (10, 20, 50, 100), 4 if quick else 20)
+        + _scale().bench_parallel_agreement(
+            (10,) if quick else (10, 20, 50, 100), 2 if quick else 10
+        )
+    ),
+    "team-consensus": lambda quick: _scale().bench_team_consensus(
+        (1,) if quick else (1, 3, 10), 6 if quick else None
     ),
     "team": lambda quick: _team().bench_team((4,) if quick else (4, 6, 10), 4 if quick else 10),
     "team-loss": lambda quick: _team().bench_team_loss(

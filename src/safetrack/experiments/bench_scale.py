@@ -11,6 +11,8 @@ from safetrack.models import SystemModel
 from safetrack.planning import PlanningProblem
 from safetrack.planning.candidates import candidate_inputs
 
+# The rows these sections print (format_scale_rows).
+SCALE_ROWS = ("greedy_range", "team_scale", "parallel_agreement", "team_consensus")
 # team-n20m20-range's density: 20 robots and 20 targets on 60 m x 60 m.
 AREA_PER_ROBOT = 60.0 * 60.0 / 20
 
@@ -82,6 +84,41 @@ def format_scale_rows(rows: list[dict]) -> list[str]:
                 f"{row['speedup']:6.1f}x  same choices: {row['same_choices']}"
             )
         lines.append(line)
+    for row in rows:
+        if row["section"] == "team_scale":
+            held = "whole team" if row["horizon"] is None else f"horizon {row['horizon']:g} m"
+            lines.append(
+                f"team scale N={row['N']:<4} {row['estimation']:9s} ({held:14s}): per-robot "
+                f"compute {row['compute_ms']:6.1f} ms (plan {row['plan_ms']:.1f}, safety "
+                f"{row['safety_ms']:.1f}, estimate {row['estimate_ms']:.1f}); per robot per "
+                f"step {row['messages_per_robot']:.1f} messages, {row['bytes_per_robot'] / 1e3:.1f}"
+                f" kB; sub-rounds {row['sub_rounds']:.0f} (planning {row['plan_sub_rounds']:.0f},"
+                f" {row['colours']:.0f} colours); true min lambda2 {row['min_lambda2_true']:.2e},"
+                f" min distance {row['min_dist_true']:.2f} m; NEES robots "
+                f"{row['nees_robots']:.2f} targets {row['nees_targets']:.2f}; sq. error robots "
+                f"{row['sq_err_robots']:.2f} targets {row['sq_err_targets']:.2f} m^2"
+            )
+        elif row["section"] == "parallel_agreement":
+            lines.append(
+                f"parallel vs Algorithm 1 in colour order N={row['N']:<4}: "
+                f"{row['robots_differ']} of {row['robots']} robots choose differently over "
+                f"{row['problems']} problems, f gap max {row['max_f_gap']:.2e}; median "
+                f"{row['colours_median']:.0f} colours"
+            )
+        elif row["section"] == "team_consensus":
+            lines.append(
+                f"consensus {row['scenario']:17s} L={row['rounds']:<2}: NEES robots "
+                f"{row['nees_robots']:.2f} targets {row['nees_targets']:.2f} (centralized "
+                f"{row['central_nees_robots']:.2f} / {row['central_nees_targets']:.2f}); "
+                f"against centralized: sq. error robots {row['sq_err_robots_ratio']:.2f}x "
+                f"targets {row['sq_err_targets_ratio']:.2f}x, trace robots "
+                f"{row['trace_robots_ratio']:.2f}x targets {row['trace_targets_ratio']:.2f}x; "
+                f"per robot per step {row['messages_per_robot']:.1f} messages, "
+                f"{row['bytes_per_robot'] / 1e3:.1f} kB (flood "
+                f"{row['flood_messages_per_robot']:.1f}, {row['flood_bytes_per_robot'] / 1e3:.1f}"
+                f" kB); true min lambda2 "
+                f"{row['min_lambda2_true']:.2e}, min distance {row['min_dist_true']:.2f} m"
+            )
     if greedy:
         lines.append(
             f"greedy range 12 m: local ~ N^{range_exponent(greedy, 'local'):.2f}, whole ~ "
@@ -116,7 +153,7 @@ def _run_row(section: str, result, extra: dict) -> dict:
     live = np.array([r["live_robots"] for r in network])
     median = lambda rows, key: float(np.median([r[key] for r in rows]))  # noqa: E731
     compute = [r["plan_ms"] + r["safety_ms"] + r["estimate_ms"] for r in metrics]
-    late = result.metrics[5:]
+    late = _late(result.metrics)
     return {
         "section": section,
         "N": n,
@@ -143,16 +180,107 @@ def _run_row(section: str, result, extra: dict) -> dict:
     }
 
 
-def bench_team_scale(sizes=(10, 20, 50, 100), steps: int = 20, flood_up_to: int = 100):
-    """Per team size (memory transport, parallel planning): consensus (L = 3) and flood
-    side by side; per-robot compute, messages and bytes per robot per step, sub-rounds."""
+def bench_team_scale(
+    sizes=(10, 20, 50, 100), steps: int = 20, horizon: float = 30.0, whole_up_to: int = 50
+) -> list[dict]:
+    """Per team size at team-n20m20-range's density (memory transport, parallel planning):
+    consensus (L = 3) with beliefs held within ``horizon`` m, and up to ``whole_up_to``
+    robots consensus over the whole team and flood; per-robot compute, messages and bytes
+    per robot per step, sub-rounds, safety on the truth, consistency and errors."""
     from safetrack.team.launch import run_team
 
     rows = []
     for n in sizes:
-        for estimation in ("consensus", "flood"):
-            if estimation == "flood" and n > flood_up_to:
-                continue
-            result = run_team(scale_scenario(n, steps, estimation))
-            rows.append(_run_row("team_scale", result, {"estimation": estimation}))
+        runs = [("consensus", horizon)]
+        if n <= whole_up_to:
+            runs += [("consensus", None), ("flood", None)]
+        for estimation, held in runs:
+            scenario = scale_scenario(n, steps, estimation)
+            scenario = scenario.model_copy(
+                update={"team": scenario.team.model_copy(update={"horizon": held})}
+            )
+            result = run_team(scenario)
+            rows.append(_run_row("team_scale", result, {"estimation": estimation, "horizon": held}))
     return rows
+
+
+def bench_parallel_agreement(sizes=(10, 20, 50, 100), problems: int = 10) -> list[dict]:
+    """Colour-parallel greedy (its reference, :func:`colour_parallel`) against Algorithm 1
+    in the colour order on random problems at the scale density, with both weights: how
+    many robots choose differently (the robot term couples all robots), the relative gap
+    in f, and the colours against N."""
+    from safetrack.planning.greedy import GreedyPlanner, colour_order, colour_parallel
+
+    rows = []
+    for n in sizes:
+        differ, gaps, colours = 0, [], []
+        for seed in range(problems):
+            problem = range_problem(n, seed=seed)
+            planner = GreedyPlanner(problem.planner)
+            chosen, colour = colour_parallel(planner, problem)
+            expected, values = planner.rounds(problem, order=colour_order(colour))
+            differ += int(np.sum(chosen != expected))
+            q = problem.belief.robot_mean + problem.candidates[chosen]
+            f = problem.objective().evaluate(q[None]).total[0]
+            gaps.append(f / values.total[0] - 1.0)
+            colours.append(int(colour.max()) + 1)
+        rows.append(
+            {
+                "section": "parallel_agreement",
+                "N": n,
+                "problems": problems,
+                "robots_differ": differ,
+                "robots": n * problems,
+                "max_f_gap": float(np.max(np.abs(gaps))),
+                "mean_f_gap": float(np.mean(gaps)),
+                "colours_median": float(np.median(colours)),
+            }
+        )
+    return rows
+
+
+def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[dict]:
+    """Consensus on information against the centralized run and flood, on
+    team-n20m20-range (whole-team beliefs) and the paper settings (sensing range unlimited,
+    replicated planning: the estimator alone differs), for L rounds: mean NEES per
+    dimension from step 5, squared errors and traces as ratios to the centralized run's,
+    messages and bytes per robot per step against flood."""
+    from safetrack.config import load_scenario
+    from safetrack.sim.loop import run_scenario
+    from safetrack.team.launch import run_team
+
+    rows = []
+    for name in ("team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5"):
+        base = load_scenario(name, steps=steps)
+        central = _accuracy(run_scenario(base))
+        flood = run_team(_with_team(base, estimation="flood"))
+        flood_row = _run_row("team_consensus", flood, {})
+        for L in rounds:
+            result = run_team(_with_team(base, estimation="consensus", consensus_rounds=L))
+            row = _run_row("team_consensus", result, {"scenario": name, "rounds": L})
+            for key in ("sq_err_robots", "sq_err_targets", "trace_robots", "trace_targets"):
+                row[key + "_ratio"] = row[key] / central[key]
+            for key in ("nees_robots", "nees_targets"):
+                row["central_" + key] = central[key]
+            row["flood_bytes_per_robot"] = flood_row["bytes_per_robot"]
+            row["flood_messages_per_robot"] = flood_row["messages_per_robot"]
+            rows.append(row)
+    return rows
+
+
+def _with_team(scenario, **team):
+    return scenario.model_copy(update={"team": scenario.team.model_copy(update=team)})
+
+
+def _late(metrics: list[dict]) -> list[dict]:
+    """The rows that judge a filter: from step 5 (after the prior's transient), or the
+    second half of a shorter run."""
+    return metrics[5:] if len(metrics) > 10 else metrics[len(metrics) // 2 :]
+
+
+def _accuracy(result) -> dict:
+    late = _late(result.metrics)
+    keys = ("sq_err_robots", "sq_err_targets", "trace_robots", "trace_targets")
+    out = {k: float(np.mean([m[k] for m in late])) for k in keys}
+    out.update({k: float(np.mean([m[k] for m in late])) for k in ("nees_robots", "nees_targets")})
+    return out

@@ -123,77 +123,75 @@ def _schur(omega: np.ndarray, vector: np.ndarray, keep: np.ndarray, drop: np.nda
     return 0.5 * (marginal + marginal.T), vector[keep] - cross @ solve @ vector[drop]
 
 
-def align(state: InformationState, robots, targets) -> tuple[InformationState, np.ndarray]:
-    """A neighbour's state on this robot's robots and targets: its robot block
-    marginalised to the robots both hold and padded with zero information for the ones it
-    lacks (an estimate that says nothing of them: covariance intersection stays
-    consistent); its targets where it holds them, zero elsewhere. Also which of
-    ``targets`` it holds (bool)."""
-    if state.robots == tuple(robots) and state.targets == tuple(targets):
-        return state, np.ones(len(targets), dtype=bool)
-    theirs = {r: k for k, r in enumerate(state.robots)}
-    common = [r for r in robots if r in theirs]
-    keep = _rows([theirs[r] for r in common])
+def _rows(ids) -> np.ndarray:
+    return np.array([[2 * i, 2 * i + 1] for i in ids], dtype=int).reshape(-1)
+
+
+def _marginal(state: InformationState, name: str, robots) -> tuple[np.ndarray, np.ndarray]:
+    """The robot-block pair ``name`` of ``state`` marginalised to ``robots`` (all held by
+    it), in that order."""
+    index = {r: k for k, r in enumerate(state.robots)}
+    keep = _rows([index[r] for r in robots])
     drop = np.setdiff1d(np.arange(2 * len(state.robots)), keep)
+    return _schur(getattr(state, name), getattr(state, name + "_vector"), keep, drop)
+
+
+def _novel_robots_on(state: InformationState, robots) -> tuple[np.ndarray, np.ndarray]:
+    """A neighbour's novel robot pair on this robot's robots: marginalised to the ones
+    both hold, zero (it says nothing) for the others."""
+    if state.robots == tuple(robots):
+        return state.novel_robots, state.novel_robots_vector
+    common = [r for r in robots if r in state.robots]
+    omega, vector = _marginal(state, "novel_robots", common)
     into = _rows([list(robots).index(r) for r in common])
+    full = np.zeros((2 * len(robots), 2 * len(robots)))
+    full[np.ix_(into, into)] = omega
+    full_vector = np.zeros(2 * len(robots))
+    full_vector[into] = vector
+    return full, full_vector
+
+
+def _targets_on(state: InformationState, targets) -> tuple[dict, np.ndarray]:
+    """A neighbour's target pairs on this robot's targets (zero where it lacks one) and
+    which it holds."""
+    theirs = {t: k for k, t in enumerate(state.targets)}
+    holds = np.array([t in theirs for t in targets], dtype=bool)
+    take = [theirs[t] for t in targets if t in theirs]
     out = {}
-    for name in ("prior_robots", "novel_robots"):
-        marginal, vector = _schur(
-            getattr(state, name), getattr(state, name + "_vector"), keep, drop
-        )
-        full = np.zeros((2 * len(robots), 2 * len(robots)))
-        full[np.ix_(into, into)] = marginal
-        full_vector = np.zeros(2 * len(robots))
-        full_vector[into] = vector
-        out[name], out[name + "_vector"] = full, full_vector
-    their_targets = {t: k for k, t in enumerate(state.targets)}
-    holds = np.array([t in their_targets for t in targets])
-    take = [their_targets[t] for t in targets if t in their_targets]
     for name in ("prior_targets", "prior_targets_vector", "novel_targets", "novel_targets_vector"):
         value = getattr(state, name)
         full = np.zeros((len(targets), *value.shape[1:]))
         full[holds] = value[take]
         out[name] = full
-    return InformationState(
-        **out, weights=state.weights, robots=tuple(robots), targets=tuple(targets)
-    ), holds
+    return out, holds
 
 
-def _rows(ids) -> np.ndarray:
-    return np.array([[2 * i, 2 * i + 1] for i in ids], dtype=int).reshape(-1)
-
-
-def _replace_marginal(own, sources, w, common, priors):
-    """The robot block's prior when the neighbours hold other robots (``team.horizon``):
-    covariance intersection of every source's marginal over the robots all of them hold
-    (``common``), put into this robot's joint belief in place of its own marginal, its
-    conditional of the other robots given those kept (Gaussian marginal replacement: x_R
-    += K (x'_C - x_C), P_RR -= K (P_CC - P'_CC) K^T, P_RC = K P'_CC with K = P_RC
-    P_CC^-1). Robots some neighbour lacks are then never averaged with nothing (which
-    would shrink their information every round)."""
+def _replace_marginal(cov, mean, robots, neighbour, weights, priors):
+    """One neighbour's robot-block prior fused into this robot's (``team.horizon``, where
+    the two hold different robots), in covariance form (cov, mean over ``robots``):
+    covariance intersection (``weights``: this robot's running weight, the neighbour's)
+    of the two marginals over the robots both hold, put in place of this robot's marginal
+    keeping its conditional of the other robots given those (Gaussian marginal
+    replacement: x_R += K (x'_C - x_C), P_RR -= K (P_CC - P'_CC) K^T, P_RC = K P'_CC with
+    K = P_RC P_CC^-1). A robot the neighbour lacks is then not averaged with nothing
+    (which would shrink its information every round)."""
+    common = [r for r in robots if r in neighbour.robots]
     if not common:
-        return own.prior_robots, own.prior_robots_vector
-    pairs = []
-    for source in sources:
-        index = {r: k for k, r in enumerate(source.robots)}
-        keep = _rows([index[r] for r in common])
-        drop = np.setdiff1d(np.arange(2 * len(source.robots)), keep)
-        pairs.append(_schur(source.prior_robots, source.prior_robots_vector, keep, drop))
-    weight = np.asarray(w, dtype=float)
-    if priors == "information":
-        weight = weight * np.array([np.trace(omega) for omega, _ in pairs])
-    weight = weight / weight.sum()
-    fused = sum(wk * omega for wk, (omega, _) in zip(weight, pairs, strict=True))
-    fused_vector = sum(wk * q for wk, (_, q) in zip(weight, pairs, strict=True))
-    cov = np.linalg.inv(own.prior_robots)
-    mean = cov @ own.prior_robots_vector
-    index = {r: k for k, r in enumerate(own.robots)}
+        return cov, mean
+    index = {r: k for k, r in enumerate(robots)}
     c = _rows([index[r] for r in common])
     rest = np.setdiff1d(np.arange(cov.shape[0]), c)
     P_cc = cov[np.ix_(c, c)]
+    own_omega, own_vector = information(P_cc, mean[c])
+    their_omega, their_vector = _marginal(neighbour, "prior_robots", common)
+    w = np.asarray(weights, dtype=float)
+    if priors == "information":
+        w = w * np.array([np.trace(own_omega), np.trace(their_omega)])
+    w = w / w.sum()
+    fused = w[0] * own_omega + w[1] * their_omega
     P_new = np.linalg.inv(fused)
     P_new = 0.5 * (P_new + P_new.T)
-    x_new = P_new @ fused_vector
+    x_new = P_new @ (w[0] * own_vector + w[1] * their_vector)
     gain = np.linalg.solve(P_cc, cov[np.ix_(c, rest)]).T  # K = P_rc P_cc^-1
     out_mean = mean.copy()
     out_mean[c] = x_new
@@ -203,8 +201,7 @@ def _replace_marginal(own, sources, w, common, priors):
     out[np.ix_(rest, c)] = gain @ P_new
     out[np.ix_(c, rest)] = (gain @ P_new).T
     out[np.ix_(rest, rest)] = cov[np.ix_(rest, rest)] - gain @ (P_cc - P_new) @ gain.T
-    omega, vector = information(0.5 * (out + out.T), out_mean)
-    return omega, vector
+    return 0.5 * (out + out.T), out_mean
 
 
 def metropolis(degree: int, neighbour_degrees: list[int]) -> tuple[float, list[float]]:
@@ -222,50 +219,60 @@ def average(
     priors: str = "information",
 ) -> InformationState:
     """One consensus round: the weighted average of the robot's state and its neighbours'
-    (``received``: each state with the degree its sender reported). The novel pairs and
-    the weights take the Metropolis weights; the prior pairs (``priors``) those, or
-    ``"information"``: those scaled by each pair's information, tr(Omega-), and
-    normalised, per target and once for the robot block. Any convex weights keep
-    covariance intersection consistent; scaling by information keeps a well-informed
-    robot's prior from being averaged away by neighbours that know less (on
-    team-n20m20-range with L = 1 it halves the target traces:
-    `safetrack bench --sections team-scale`)."""
+    (``received``: each state with the degree its sender reported).
+
+    - Novel pairs and the weights: Metropolis weights (a neighbour's novel pair on the
+      robots and targets it lacks counts as zero), so the weights bound how often a
+      reading is counted.
+    - Prior pairs: Metropolis weights (``priors="metropolis"``) or, by default, those
+      scaled by each pair's information tr(Omega-) and normalised, per target and once for
+      the robot block: any convex weights keep covariance intersection consistent, and
+      scaling keeps a well-informed robot's prior from being averaged away by neighbours
+      that know less (on team-n20m20-range with L = 1 it halves the target traces). A
+      target's prior is averaged over the robots that hold it; the robot block's, when the
+      sets differ (``team.horizon``), neighbour by neighbour over the robots both hold
+      (:func:`_replace_marginal`).
+    """
     if not received:
         return own
     w_self, w_others = metropolis(degree, [d for _, d in received])
-    aligned = [align(s, own.robots, own.targets) for s, _ in received]
-    states = [own] + [s for s, _ in aligned]
-    holds = np.stack([np.ones(len(own.targets), dtype=bool)] + [h for _, h in aligned])
     w = np.array([w_self, *w_others])
+    states = [own] + [s for s, _ in received]
+    novel = [(own.novel_robots, own.novel_robots_vector)] + [
+        _novel_robots_on(s, own.robots) for s, _ in received
+    ]
     arrays = {
-        name: np.tensordot(w, np.stack([getattr(s, name) for s in states]), axes=1)
-        for name in NOVEL
+        "novel_robots": sum(wk * omega for wk, (omega, _) in zip(w, novel, strict=True)),
+        "novel_robots_vector": sum(wk * q for wk, (_, q) in zip(w, novel, strict=True)),
     }
+    on = [_targets_on(s, own.targets) for s in states]
+    holds = np.stack([h for _, h in on])  # (K, M)
+    for name in ("novel_targets", "novel_targets_vector"):
+        arrays[name] = np.tensordot(w, np.stack([t[name] for t, _ in on]), axes=1)
+    targets = np.repeat(w[:, None], len(own.targets), axis=1)
     if priors == "information":
-        # Robot block: one weight per state; targets: one per state and target.
-        robots = w * np.array([np.trace(s.prior_robots) for s in states])
-        targets = w[:, None] * np.stack([np.einsum("mii->m", s.prior_targets) for s in states])
-        robots, targets = robots / robots.sum(), targets / targets.sum(axis=0)
-    else:
-        robots, targets = w, np.repeat(w[:, None], own.prior_targets.shape[0], axis=1)
-    # A target's prior is averaged over the robots that hold it (weights renormalised: a
-    # convex combination still); the novel pairs keep the plain weights, so that the
-    # weights below still bound how often a reading is counted.
+        targets = targets * np.stack([np.einsum("mii->m", t["prior_targets"]) for t, _ in on])
     targets = targets * holds
     targets = targets / targets.sum(axis=0)
-    if all(s.robots == own.robots for s, _ in received):
-        for name in ("prior_robots", "prior_robots_vector"):
-            stack = np.stack([getattr(s, name) for s in states])
-            arrays[name] = np.tensordot(robots, stack, axes=1)
-    else:
-        common = [r for r in own.robots if all(r in s.robots for s, _ in received)]
-        sources = [own] + [s for s, _ in received]
-        arrays["prior_robots"], arrays["prior_robots_vector"] = _replace_marginal(
-            own, sources, w, common, priors
-        )
     for name in ("prior_targets", "prior_targets_vector"):
-        stack = np.stack([getattr(s, name) for s in states])  # (K, M, ...)
-        arrays[name] = np.einsum("km,km...->m...", targets, stack)
+        arrays[name] = np.einsum("km,km...->m...", targets, np.stack([t[name] for t, _ in on]))
+    if all(s.robots == own.robots for s in states):
+        robots = w.copy()
+        if priors == "information":
+            robots = robots * np.array([np.trace(s.prior_robots) for s in states])
+        robots = robots / robots.sum()
+        for name in ("prior_robots", "prior_robots_vector"):
+            arrays[name] = np.tensordot(
+                robots, np.stack([getattr(s, name) for s in states]), axes=1
+            )
+    else:  # neighbour by neighbour, with running weights, in covariance form
+        cov = np.linalg.inv(own.prior_robots)
+        mean = cov @ own.prior_robots_vector
+        held = w_self
+        for (state, _), wk in zip(received, w_others, strict=True):
+            cov, mean = _replace_marginal(cov, mean, own.robots, state, (held, wk), priors)
+            held += wk
+        arrays["prior_robots"], arrays["prior_robots_vector"] = information(cov, mean)
     weights: dict[int, float] = {}
     for wk, s in zip(w, states, strict=True):
         for robot, value in s.weights.items():

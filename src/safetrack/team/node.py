@@ -505,9 +505,13 @@ class RobotNode:
         added: dict[int, tuple] = {}
         added_targets: dict[int, tuple] = {}
         for record in sorted(heard, key=lambda r: r.origin):
-            cov = np.linalg.inv(record.prior_robots)
-            mean = (cov @ record.prior_robots_vector).reshape(-1, 2)
+            lacking = set(record.members) - set(self.members) - self.gone - set(added)
+            if lacking:  # the neighbour's belief in moments (only when it is needed)
+                cov = np.linalg.inv(record.prior_robots)
+                mean = (cov @ record.prior_robots_vector).reshape(-1, 2)
             for k, r in enumerate(record.members):
+                if r not in lacking:
+                    continue
                 new = r not in self.members and r not in self.gone and r not in added
                 if new and near(mean[k], robot_block(cov, k)):
                     added[r] = (mean[k], robot_block(cov, k))
