@@ -248,3 +248,50 @@ def test_consensus_run_on_team_n20m20_range_is_consistent_safe_and_local():
     assert np.mean([m["nees_robots"] for m in result.metrics[5:]]) <= 1.5
     assert np.mean([m["nees_targets"] for m in result.metrics[5:]]) <= 1.5
     assert all(r["colours"] < 20 for r in network)
+
+
+def test_a_marginal_in_information_form_is_the_schur_complement():
+    """_schur of a prior pair is the marginal's information (inverse of the covariance's
+    sub-block) and vector; of a novel (PSD, rank-deficient) pair, a PSD matrix no larger
+    than its sub-block."""
+    rng = np.random.default_rng(3)
+    cov = random_state(rng, 0, n=4).prior_robots
+    mean = rng.standard_normal(8)
+    omega, vector = consensus.information(cov, mean)
+    keep, drop = np.array([0, 1, 4, 5]), np.array([2, 3, 6, 7])
+    marginal, marginal_vector = consensus._schur(omega, vector, keep, drop)
+    np.testing.assert_allclose(marginal, np.linalg.inv(cov[np.ix_(keep, keep)]), rtol=1e-10)
+    np.testing.assert_allclose(np.linalg.solve(marginal, marginal_vector), mean[keep], rtol=1e-10)
+    a = rng.standard_normal((8, 3))
+    novel = a @ a.T
+    novel[np.ix_(drop, drop)] += 1e-17 * np.eye(4)  # a block of rounding noise
+    reduced, _ = consensus._schur(novel, np.zeros(8), keep, drop)
+    assert np.linalg.eigvalsh(reduced).min() > -1e-12
+    assert np.linalg.eigvalsh(novel[np.ix_(keep, keep)] - reduced).min() > -1e-12
+
+
+def test_with_a_horizon_a_robot_holds_only_what_is_near_and_stays_consistent():
+    """team.horizon: every robot's belief holds itself and only bodies whose estimate was
+    within the horizon at its last step (so within it plus a step's motion now); fewer
+    than the team; the run stays safe on the truth and
+    consistent; the bytes a robot sends stay below the whole-team consensus's."""
+    from safetrack.experiments.bench_scale import scale_scenario
+
+    scenario = scale_scenario(36, 8, "consensus")
+    local = scenario.model_copy(update={"team": scenario.team.model_copy(update={"horizon": 25.0})})
+    result = run_team(local)
+    beliefs = result.team["arrays"]["beliefs_robots"]  # (T+1, N, N, 2)
+    for t in range(2, 9):  # (step 0's estimates, from the prior, move a lot in step 1)
+        held = ~np.isnan(beliefs[t, :, :, 0])
+        assert held[np.arange(36), np.arange(36)].all()  # itself, always
+        own = beliefs[t, np.arange(36), np.arange(36)]
+        gap = np.linalg.norm(beliefs[t] - own[:, None], axis=-1)
+        assert np.all(gap[held] <= 25.0 + 2 * scenario.robots.u_max + 1.0)
+        assert held.sum(axis=1).max() < 36
+    assert min(m["lambda2_true"] for m in result.metrics[1:]) > 0
+    assert min(m["min_dist_true"] for m in result.metrics[1:]) > scenario.safety.d_min - 0.5
+    assert np.mean([m["nees_robots"] for m in result.metrics[4:]]) <= 1.5
+    assert np.mean([m["nees_targets"] for m in result.metrics[4:]]) <= 1.5
+    whole = run_team(scale_scenario(36, 3, "consensus"))
+    sent = lambda r: np.median([row["bytes_delivered"] for row in r.network[1:4]])  # noqa: E731
+    assert sent(result) < 0.75 * sent(whole)

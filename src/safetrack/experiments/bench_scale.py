@@ -241,8 +241,8 @@ def bench_parallel_agreement(sizes=(10, 20, 50, 100), problems: int = 10) -> lis
 
 def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[dict]:
     """Consensus on information against the centralized run and flood, on
-    team-n20m20-range (whole-team beliefs) and the paper settings (sensing range unlimited,
-    replicated planning: the estimator alone differs), for L rounds: mean NEES per
+    team-n20m20-range (whole-team beliefs) and the paper settings (sensing range unlimited:
+    sequential planning), for L rounds: mean NEES per
     dimension from step 5, squared errors and traces as ratios to the centralized run's,
     messages and bytes per robot per step against flood."""
     from safetrack.config import load_scenario
@@ -251,7 +251,9 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
 
     rows = []
     for name in ("team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5"):
-        base = load_scenario(name, steps=steps)
+        # The choices are exchanged (parallel; sequential without a sensing range), so
+        # that robots whose beliefs differ still plan one joint input.
+        base = _with_team(load_scenario(name, steps=steps), planning="parallel")
         central = _accuracy(run_scenario(base))
         flood = run_team(_with_team(base, estimation="flood"))
         flood_row = _run_row("team_consensus", flood, {})
