@@ -248,6 +248,9 @@ def test_consensus_run_on_team_n20m20_range_is_consistent_safe_and_local():
     assert np.mean([m["nees_robots"] for m in result.metrics[5:]]) <= 1.5
     assert np.mean([m["nees_targets"] for m in result.metrics[5:]]) <= 1.5
     assert all(r["colours"] < 20 for r in network)
+    # Each robot's own fix reached its own filter (no outage here): recorded as used,
+    # though no other robot's filter sees it.
+    assert result.gps_used.all() and all(m["gps_fixes"] == 20 for m in result.metrics)
 
 
 def test_a_marginal_in_information_form_is_the_schur_complement():

@@ -211,11 +211,23 @@ def _estimate_phase(transport, radio, world, alive, t, rng, counts, scenario, pr
     return {i: answers.get(i) or previous[i] for i in live}, used
 
 
+def _own_screen(reports, alive, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per robot (N,): did its own fix reach its own filter, and did its own gate reject
+    it. Under flood every robot screens every fix alike, so this is any robot's screen;
+    under consensus a robot's filter sees its own fix only."""
+    used, rejected = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    for i in np.flatnonzero(alive):
+        report = reports[int(i)]
+        k = report.members.index(int(i))
+        used[i], rejected[i] = report.gps_used[k], report.gps_rejected[k]
+    return used, rejected
+
+
 def _gps_counts(reports, alive) -> dict:
-    """metrics.csv's GPS columns, from the lowest-indexed live robot's filter (the robot
-    whose belief trajectory.npz's est_* arrays hold)."""
-    report = reports[int(np.flatnonzero(alive)[0])]
-    return {"gps_fixes": int(sum(report.gps_used)), "gps_rejected": report.gps_rejected}
+    """metrics.csv's GPS columns: the fixes that reached their robot's filter and those
+    its gate rejected."""
+    used, rejected = _own_screen(reports, alive, alive.size)
+    return {"gps_fixes": int(used.sum()), "gps_rejected": int(rejected.sum())}
 
 
 def _transport_counts(transport) -> tuple[int, int]:
@@ -272,7 +284,7 @@ def _prior_report(prior: Belief, robot: int) -> Report:
         0.0,
         0,
         [False] * prior.n_robots,
-        0,
+        [False] * prior.n_robots,
     )
 
 
@@ -440,9 +452,7 @@ class _TeamHistory:
         est_targets[reference.targets] = mean
         target_cov = np.full((self.m, mean.shape[1], mean.shape[1]), np.nan)
         target_cov[reference.targets] = np.asarray(reference.target_cov, dtype=float)
-        screen = (gps_from or reports)[int(live[0])]
-        gps_used = np.zeros(n, dtype=bool)
-        gps_used[screen.members] = screen.gps_used
+        gps_used = _own_screen(gps_from or reports, alive, n)[0]
         for key, value in (
             ("true_robots", true_robots),
             ("true_targets", world.target_positions.copy()),

@@ -202,7 +202,7 @@ class Report:
     estimate_ms: float
     packets: int  # packets of this step it updated with (its own included)
     gps_used: list[bool]  # per member: its fix of this step reached the update
-    gps_rejected: int  # fixes of this step its gate rejected
+    gps_rejected: list[bool]  # per member: its gate rejected that fix
 
 
 @dataclass(frozen=True)

@@ -574,7 +574,7 @@ class RobotNode:
             estimate_ms=estimate_ms,
             packets=len(self.packets),
             gps_used=screened.used.tolist(),
-            gps_rejected=int(screened.rejected.sum()),
+            gps_rejected=screened.rejected.tolist(),
         )
 
     def _measurements(self) -> Measurements:
