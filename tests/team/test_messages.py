@@ -100,14 +100,15 @@ def test_no_pickle_in_team_mode():
 
 def consensus_record() -> Consensus:
     rng = np.random.default_rng(0)
+    sym = lambda a: a + np.swapaxes(a, -1, -2)  # noqa: E731
     arrays = {
-        "prior_robots": rng.standard_normal((4, 4)),
+        "prior_robots": sym(rng.standard_normal((4, 4))),
         "prior_robots_vector": rng.standard_normal(4),
         "novel_robots": np.zeros((4, 4)),
         "novel_robots_vector": np.array([1e-300, -0.0, np.pi, 1 / 3]),
-        "prior_targets": rng.standard_normal((3, 2, 2)),
+        "prior_targets": sym(rng.standard_normal((3, 2, 2))),
         "prior_targets_vector": rng.standard_normal((3, 2)),
-        "novel_targets": rng.standard_normal((3, 2, 2)),
+        "novel_targets": sym(rng.standard_normal((3, 2, 2))),
         "novel_targets_vector": rng.standard_normal((3, 2)),
     }
     return Consensus(
@@ -126,9 +127,18 @@ def test_consensus_arrays_round_trip_bit_for_bit_as_plain_maps():
             assert got.shape == sent.shape and got.tobytes() == sent.tobytes()
         else:
             assert got == sent
-    wire = msgpack.unpackb(encode(record), raw=False)["prior_targets"]
-    assert wire["dtype"] == "<f8" and wire["shape"] == [3, 2, 2]
-    assert np.array_equal(np.frombuffer(wire["data"], "<f8").reshape(3, 2, 2), record.prior_targets)
+    data = msgpack.unpackb(encode(record), raw=False)
+    wire = data["prior_targets_vector"]
+    assert wire["dtype"] == "<f8" and wire["shape"] == [3, 2] and "symmetric" not in wire
+    assert np.array_equal(
+        np.frombuffer(wire["data"], "<f8").reshape(3, 2), record.prior_targets_vector
+    )
+    wire = data["prior_targets"]  # symmetric: the upper triangles, (a, b, c) per matrix
+    assert wire["symmetric"] and wire["shape"] == [3, 2, 2]
+    upper = np.frombuffer(wire["data"], "<f8").reshape(3, 3)
+    np.testing.assert_array_equal(upper[:, 0], record.prior_targets[:, 0, 0])
+    np.testing.assert_array_equal(upper[:, 1], record.prior_targets[:, 0, 1])
+    np.testing.assert_array_equal(upper[:, 2], record.prior_targets[:, 1, 1])
 
 
 def test_a_consensus_array_that_is_not_one_is_refused():

@@ -25,7 +25,8 @@ Between the robots (carried by the radio, counted in network.csv):
   and vectors are arrays (below).
 
 An array is a map ``{"dtype": "<f8", "shape": [...], "data": <bytes>}``: little-endian
-IEEE doubles in C order.
+IEEE doubles in C order; with ``"symmetric": true`` (the information matrices) ``data``
+holds only the upper triangle of each trailing n x n matrix, row by row.
 
 Between the world (simulation only) and one robot node, in order each step:
 
@@ -234,17 +235,35 @@ _NESTED = {"inbox", "records", "readings"}  # fields that hold records
 _DTYPE = "<f8"
 
 
-def _array_to_wire(value: np.ndarray) -> dict:
+# Fields that hold symmetric matrices (or stacks of them): sent as upper triangles.
+_SYMMETRIC = {"prior_robots", "novel_robots", "prior_targets", "novel_targets"}
+
+
+def _array_to_wire(value: np.ndarray, symmetric: bool) -> dict:
     value = np.ascontiguousarray(value, dtype=_DTYPE)
-    return {"dtype": _DTYPE, "shape": list(value.shape), "data": value.tobytes()}
+    out = {"dtype": _DTYPE, "shape": list(value.shape)}
+    if symmetric:  # the upper triangle of each trailing n x n matrix, row by row
+        rows, cols = np.triu_indices(value.shape[-1])
+        return {**out, "symmetric": True, "data": value[..., rows, cols].tobytes()}
+    return {**out, "data": value.tobytes()}
 
 
 def _array_from_wire(value: Any) -> np.ndarray:
     if not isinstance(value, dict) or value.get("dtype") != _DTYPE:
         raise MessageError(f"not an array of {_DTYPE}: {type(value).__name__}")
     try:
-        return np.frombuffer(value["data"], dtype=_DTYPE).reshape(value["shape"])
-    except (KeyError, TypeError, ValueError) as error:
+        shape = [int(k) for k in value["shape"]]
+        data = np.frombuffer(value["data"], dtype=_DTYPE)
+        if not value.get("symmetric", False):
+            return data.reshape(shape)
+        n = shape[-1]
+        rows, cols = np.triu_indices(n)
+        upper = data.reshape(*shape[:-2], rows.size)
+        out = np.empty(shape)
+        out[..., rows, cols] = upper
+        out[..., cols, rows] = upper
+        return out
+    except (KeyError, TypeError, ValueError, IndexError) as error:
         raise MessageError(f"not an array: {error}") from None
 
 
@@ -260,7 +279,7 @@ def to_wire(record: Any) -> dict:
         if f.name in _NESTED:
             value = [to_wire(r) for r in value] if isinstance(value, list) else to_wire(value)
         elif f.type == "np.ndarray":
-            value = _array_to_wire(value)
+            value = _array_to_wire(value, f.name in _SYMMETRIC)
         elif isinstance(value, np.ndarray):
             value = value.tolist()
         out[f.name] = value
