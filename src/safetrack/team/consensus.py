@@ -166,42 +166,31 @@ def _targets_on(state: InformationState, targets) -> tuple[dict, np.ndarray]:
     return out, holds
 
 
-def _replace_marginal(cov, mean, robots, neighbour, weights, priors):
+def _replace_marginal(omega, vector, robots, neighbour, weights, priors):
     """One neighbour's robot-block prior fused into this robot's (``team.horizon``, where
-    the two hold different robots), in covariance form (cov, mean over ``robots``):
-    covariance intersection (``weights``: this robot's running weight, the neighbour's)
-    of the two marginals over the robots both hold, put in place of this robot's marginal
-    keeping its conditional of the other robots given those (Gaussian marginal
-    replacement: x_R += K (x'_C - x_C), P_RR -= K (P_CC - P'_CC) K^T, P_RC = K P'_CC with
-    K = P_RC P_CC^-1). A robot the neighbour lacks is then not averaged with nothing
-    (which would shrink its information every round)."""
+    the two hold different robots): covariance intersection (``weights``: this robot's
+    running weight, the neighbour's) of the two marginals over the robots both hold (C),
+    put in place of this robot's marginal keeping its conditional of the other robots (R)
+    given those: in information form the conditional is (Omega_RR, Omega_RC, q_R), so the
+    replacement adds (fused - own marginal) to Omega_CC and q_C, the marginals being Schur
+    complements. A robot the neighbour lacks is then not averaged with nothing (which
+    would shrink its information every round)."""
     common = [r for r in robots if r in neighbour.robots]
     if not common:
-        return cov, mean
+        return omega, vector
     index = {r: k for k, r in enumerate(robots)}
     c = _rows([index[r] for r in common])
-    rest = np.setdiff1d(np.arange(cov.shape[0]), c)
-    P_cc = cov[np.ix_(c, c)]
-    own_omega, own_vector = information(P_cc, mean[c])
+    rest = np.setdiff1d(np.arange(omega.shape[0]), c)
+    own_omega, own_vector = _schur(omega, vector, c, rest)
     their_omega, their_vector = _marginal(neighbour, "prior_robots", common)
     w = np.asarray(weights, dtype=float)
     if priors == "information":
         w = w * np.array([np.trace(own_omega), np.trace(their_omega)])
     w = w / w.sum()
-    fused = w[0] * own_omega + w[1] * their_omega
-    P_new = np.linalg.inv(fused)
-    P_new = 0.5 * (P_new + P_new.T)
-    x_new = P_new @ (w[0] * own_vector + w[1] * their_vector)
-    gain = np.linalg.solve(P_cc, cov[np.ix_(c, rest)]).T  # K = P_rc P_cc^-1
-    out_mean = mean.copy()
-    out_mean[c] = x_new
-    out_mean[rest] = mean[rest] + gain @ (x_new - mean[c])
-    out = cov.copy()
-    out[np.ix_(c, c)] = P_new
-    out[np.ix_(rest, c)] = gain @ P_new
-    out[np.ix_(c, rest)] = (gain @ P_new).T
-    out[np.ix_(rest, rest)] = cov[np.ix_(rest, rest)] - gain @ (P_cc - P_new) @ gain.T
-    return 0.5 * (out + out.T), out_mean
+    omega, vector = omega.copy(), vector.copy()
+    omega[np.ix_(c, c)] += w[1] * (their_omega - own_omega)  # = w0 own + w1 theirs - own
+    vector[c] += w[1] * (their_vector - own_vector)
+    return 0.5 * (omega + omega.T), vector
 
 
 def metropolis(degree: int, neighbour_degrees: list[int]) -> tuple[float, list[float]]:
@@ -265,14 +254,12 @@ def average(
             arrays[name] = np.tensordot(
                 robots, np.stack([getattr(s, name) for s in states]), axes=1
             )
-    else:  # neighbour by neighbour, with running weights, in covariance form
-        cov = np.linalg.inv(own.prior_robots)
-        mean = cov @ own.prior_robots_vector
-        held = w_self
+    else:  # neighbour by neighbour, with running weights
+        omega, vector, held = own.prior_robots, own.prior_robots_vector, w_self
         for (state, _), wk in zip(received, w_others, strict=True):
-            cov, mean = _replace_marginal(cov, mean, own.robots, state, (held, wk), priors)
+            omega, vector = _replace_marginal(omega, vector, own.robots, state, (held, wk), priors)
             held += wk
-        arrays["prior_robots"], arrays["prior_robots_vector"] = information(cov, mean)
+        arrays["prior_robots"], arrays["prior_robots_vector"] = omega, vector
     weights: dict[int, float] = {}
     for wk, s in zip(w, states, strict=True):
         for robot, value in s.weights.items():
