@@ -11,9 +11,9 @@ from safetrack.planning.base import Planner, PlanningProblem, PlanResult
 from safetrack.planning.objective import ObjectiveValues
 from safetrack.planning.reference import ekf_objective
 
-# From this many robots a finite sensing range makes greedy's rounds local (below, the
-# whole rounds are faster: N = 20, 1.3 against 3.4 ms; N = 40, 7.8 against 6.6 ms;
-# `safetrack bench --sections greedy-range`).
+# From this many robots a finite sensing range makes greedy's rounds local: below, the
+# whole rounds in compiled code are faster (`safetrack bench --sections greedy-range`:
+# N = 25, local 3.7 ms against whole 1.8 ms; N = 50, 6.9 against 11.8 ms).
 LOCAL_FROM = 40
 
 
