@@ -144,6 +144,9 @@ def test_parallel_without_a_sensing_range_plans_sequentially(tmp_path, capsys):
 # -- consensus ---------------------------------------------------------------------------
 
 
+NOVEL = ("novel_robots", "novel_robots_vector", "novel_targets", "novel_targets_vector")
+
+
 def random_state(rng, robot, n=3, m=2):
     """A consistent-looking local state: SPD priors, PSD novel information."""
 
@@ -187,7 +190,7 @@ def test_one_round_on_a_complete_graph_counts_every_reading_once(priors):
     same_prior = {name: getattr(states[0], name) for name in consensus.InformationState.ARRAYS}
     states = [
         consensus.InformationState(
-            **{**same_prior, **{k: getattr(s, k) for k in consensus.NOVEL}},
+            **{**same_prior, **{k: getattr(s, k) for k in NOVEL}},
             weights=s.weights,
             robots=s.robots,
             targets=s.targets,

@@ -1,5 +1,6 @@
 r"""Consensus on information between neighbours (``team.estimation: consensus``, reference
-7.4): the team's belief without relaying anyone's packets.
+7.4): the team's belief without relaying anyone's readings (the node floods only the
+inputs the robots applied).
 
 Each robot updates its own belief with its own readings only, then L
 (``team.consensus_rounds``) times averages information pairs with the robots its radio
@@ -29,6 +30,9 @@ recovers the centralized filter as L grows, but overcounts for small L); here om
 1 / max_j w_ij, carried by running the same consensus on the weights (a few numbers per
 robot within L hops): no reading is counted more than once and the most weighted exactly
 once, so the fused belief stays consistent for every L.
+
+With ``team.horizon`` robots hold different bodies; a neighbour's pairs are then taken
+on the bodies both hold (Schur complements, :func:`_marginal`), see :func:`average`.
 """
 
 from __future__ import annotations
@@ -69,9 +73,6 @@ class InformationState:
         "novel_targets",
         "novel_targets_vector",
     )
-
-
-NOVEL = ("novel_robots", "novel_robots_vector", "novel_targets", "novel_targets_vector")
 
 
 def information(cov: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
