@@ -29,7 +29,7 @@ from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements
 from safetrack.planning import PlanningProblem, get_planner
 from safetrack.planning.candidates import closed_loop_inputs
-from safetrack.planning.greedy import colour_turns, interaction_distance
+from safetrack.planning.greedy import interaction_colours, interaction_distance
 from safetrack.safety.cbf import SafetyFilter
 from safetrack.team import consensus
 from safetrack.team.messages import (
@@ -260,7 +260,7 @@ class RobotNode:
         (exactly the centralized schedule of :func:`colour_turns`). When beliefs differ
         (consensus) two robots may colour differently, but the announced pairs order every
         robot the same way, so no two robots ever wait for each other."""
-        colours, _ = colour_turns(self.belief.robot_mean, self.interaction)
+        colours = interaction_colours(self.belief.robot_mean, self.interaction)
         gap = self.belief.robot_mean - self.belief.robot_mean[self.position]
         near = np.einsum("nk,nk->n", gap, gap) <= self.interaction**2
         near[self.position] = False
@@ -270,17 +270,23 @@ class RobotNode:
         self.colours_used = int(colours.max()) + 1
         self.turns[self.robot] = self.colour
         self.unsent.append(Turn(self.robot, self.step, self.colour))
+        self._earlier_cache: tuple[int, tuple[list[int], bool]] | None = None
 
     def _earlier(self) -> tuple[list[int], bool]:
         """Parallel: the robots (state positions) this one waits for, in the order they
-        decide, and whether every interacting robot's colour has been announced."""
+        decide, and whether every interacting robot's colour has been announced (computed
+        again only when a new Turn has arrived: within a step Turns are only added)."""
+        if self._earlier_cache is not None and self._earlier_cache[0] == len(self.turns):
+            return self._earlier_cache[1]
         key = lambda k: (  # noqa: E731
             self.turns.get(self.members[k], int(self.view_colours[k])),
             self.members[k],
         )
         mine = (self.colour, self.robot)
         earlier = sorted((k for k in self.near if key(k) < mine), key=key)
-        return earlier, all(self.members[k] in self.turns for k in self.near)
+        answer = earlier, all(self.members[k] in self.turns for k in self.near)
+        self._earlier_cache = (len(self.turns), answer)
+        return answer
 
     def _my_turn(self, round_: int) -> bool:
         """Distributed greedy: decide once the choices of every robot that decides before
