@@ -258,16 +258,18 @@ def test_consensus_run_on_team_n20m20_range_is_consistent_safe_and_local():
 
 def test_a_marginal_in_information_form_is_the_schur_complement():
     """_schur of a prior pair is the marginal's information (inverse of the covariance's
-    sub-block) and vector; of a novel (PSD, rank-deficient) pair, a PSD matrix no larger
-    than its sub-block."""
+    sub-block) and vector, by pseudo-inverse and by solve; of a novel (PSD,
+    rank-deficient) pair, a PSD matrix no larger than its sub-block."""
     rng = np.random.default_rng(3)
     cov = random_state(rng, 0, n=4).prior_robots
     mean = rng.standard_normal(8)
     omega, vector = consensus.information(cov, mean)
     keep, drop = np.array([0, 1, 4, 5]), np.array([2, 3, 6, 7])
-    marginal, marginal_vector = consensus._schur(omega, vector, keep, drop)
-    np.testing.assert_allclose(marginal, np.linalg.inv(cov[np.ix_(keep, keep)]), rtol=1e-10)
-    np.testing.assert_allclose(np.linalg.solve(marginal, marginal_vector), mean[keep], rtol=1e-10)
+    for definite in (False, True):  # the pseudo-inverse and the solve agree on a prior
+        marginal, marginal_vector = consensus._schur(omega, vector, keep, drop, definite)
+        np.testing.assert_allclose(marginal, np.linalg.inv(cov[np.ix_(keep, keep)]), rtol=1e-10)
+        solved = np.linalg.solve(marginal, marginal_vector)
+        np.testing.assert_allclose(solved, mean[keep], rtol=1e-10)
     a = rng.standard_normal((8, 3))
     novel = a @ a.T
     novel[np.ix_(drop, drop)] += 1e-17 * np.eye(4)  # a block of rounding noise

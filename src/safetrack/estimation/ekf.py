@@ -30,6 +30,7 @@ original row.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
@@ -179,7 +180,19 @@ def compressed(Lambda: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndar
     measurements: H^T H = Lambda and H^T y = eta. A Kalman update with (y, H, I) equals
     the update with every original row (both have posterior information P^-1 + Lambda and
     the same mean), at the size of the state instead of the number of rows. Directions
-    without information become zero rows, which the Joseph update ignores."""
+    without information become zero rows, which the Joseph update ignores.
+
+    A single update (B = 1) whose information touches only some rows (one robot's own
+    readings, under consensus: itself and the robots it measured) is decomposed on those
+    rows alone, and H has only their rows: the same information, at the size of what was
+    measured."""
+    if Lambda.shape[0] == 1:
+        support = np.flatnonzero(np.any(Lambda[0] != 0.0, axis=1))
+        if support.size < Lambda.shape[-1]:
+            y, h = compressed(Lambda[:, support[:, None], support], eta[:, support])
+            H = np.zeros((1, support.size, Lambda.shape[-1]))
+            H[:, :, support] = h
+            return y, H
     D, V = np.linalg.eigh(Lambda)
     keep = D > 1e-12 * np.maximum(D.max(axis=-1, keepdims=True), 1e-300)
     root = np.sqrt(np.where(keep, D, 1.0))
@@ -297,6 +310,15 @@ def update_targets(
     mean: (M, d), cov: (M, d, d) prior; robot_positions: (N, 2), taken as known.
     """
     d = mean.shape[1]
+    seen = np.flatnonzero(z.targets_valid.any(axis=0))
+    if seen.size < mean.shape[0]:  # a target nobody measured keeps its prior, exactly
+        mean, cov = mean.copy(), cov.copy()
+        if seen.size:
+            sub = replace(z, targets=z.targets[:, seen], targets_valid=z.targets_valid[:, seen])
+            mean[seen], cov[seen] = update_targets(
+                mean[seen], cov[seen], robot_positions, sub, model
+            )
+        return mean, cov
 
     def measure(x, rows):
         info, grad, whitened = target_terms(x[:, :2], robot_positions, z, model, rows)

@@ -38,6 +38,7 @@ on the bodies both hold (Schur complements, :func:`_marginal`), see :func:`avera
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -106,60 +107,85 @@ def local_state(
     )
 
 
-def _schur(omega: np.ndarray, vector: np.ndarray, keep: np.ndarray, drop: np.ndarray):
+def _schur(omega, vector, keep, drop, definite: bool = False):
     """The information pair of the marginal over the rows ``keep`` of a joint pair: the
     Schur complement Omega_kk - Omega_kd Omega_dd^+ Omega_dk (and the vector likewise).
-    For a prior pair it is the marginal's exact information; for a novel pair, what the
-    readings say of ``keep`` with ``drop`` unknown, never more than they say jointly
-    (pseudo-inverse: readings need not inform every dropped row)."""
+    For a prior pair (``definite``: positive definite) it is the marginal's exact
+    information; for a novel pair, what the readings say of ``keep`` with ``drop``
+    unknown, never more than they say jointly (pseudo-inverse: readings need not inform
+    every dropped row)."""
     if drop.size == 0:
         return omega[np.ix_(keep, keep)], vector[keep]
-    # Pseudo-inverse with a cut relative to the whole matrix: a dropped robot the
-    # readings hardly inform has a block of rounding noise, which must count as zero.
-    values, vectors = np.linalg.eigh(omega[np.ix_(drop, drop)])
-    informed = values > 1e-9 * np.abs(omega).max()
-    solve = (vectors[:, informed] / values[informed]) @ vectors[:, informed].T
     cross = omega[np.ix_(keep, drop)]
-    marginal = omega[np.ix_(keep, keep)] - cross @ solve @ cross.T
-    return 0.5 * (marginal + marginal.T), vector[keep] - cross @ solve @ vector[drop]
+    block = omega[np.ix_(drop, drop)]
+    if definite:
+        solved = np.linalg.solve(block, np.column_stack([cross.T, vector[drop]]))
+        gain, shift = solved[:, :-1], solved[:, -1]
+    else:
+        # Pseudo-inverse with a cut relative to the whole matrix: a dropped robot the
+        # readings hardly inform has a block of rounding noise, which must count as zero.
+        values, vectors = np.linalg.eigh(block)
+        informed = values > 1e-9 * np.abs(omega).max()
+        solve = (vectors[:, informed] / values[informed]) @ vectors[:, informed].T
+        gain, shift = solve @ cross.T, solve @ vector[drop]
+    marginal = omega[np.ix_(keep, keep)] - cross @ gain
+    return 0.5 * (marginal + marginal.T), vector[keep] - cross @ shift
 
 
 def _rows(ids) -> np.ndarray:
     return np.array([[2 * i, 2 * i + 1] for i in ids], dtype=int).reshape(-1)
 
 
-def _marginal(state: InformationState, name: str, robots) -> tuple[np.ndarray, np.ndarray]:
+@lru_cache(maxsize=4096)
+def _common(robots: tuple, theirs: tuple) -> tuple:
+    """The robots of ``robots`` that ``theirs`` holds too, in ``robots``' order."""
+    held = set(theirs)
+    return tuple(r for r in robots if r in held)
+
+
+@lru_cache(maxsize=4096)
+def _split(robots: tuple, subset: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """The robot-block rows of ``subset`` (held in ``robots``) in its order, and the
+    other rows (cached: within a step the same pairs of sets meet every round)."""
+    index = {r: k for k, r in enumerate(robots)}
+    keep = _rows([index[r] for r in subset])
+    drop = np.setdiff1d(np.arange(2 * len(robots)), keep)
+    keep.flags.writeable = drop.flags.writeable = False
+    return keep, drop
+
+
+def _marginal(state: InformationState, name: str, robots: tuple, definite: bool = False):
     """The robot-block pair ``name`` of ``state`` marginalised to ``robots`` (all held by
     it), in that order."""
-    index = {r: k for k, r in enumerate(state.robots)}
-    keep = _rows([index[r] for r in robots])
-    drop = np.setdiff1d(np.arange(2 * len(state.robots)), keep)
-    return _schur(getattr(state, name), getattr(state, name + "_vector"), keep, drop)
+    keep, drop = _split(state.robots, robots)
+    return _schur(getattr(state, name), getattr(state, name + "_vector"), keep, drop, definite)
 
 
-def _novel_robots_on(state: InformationState, robots) -> tuple[np.ndarray, np.ndarray]:
-    """A neighbour's novel robot pair on this robot's robots: marginalised to the ones
-    both hold, zero (it says nothing) for the others."""
-    if state.robots == tuple(robots):
-        return state.novel_robots, state.novel_robots_vector
-    common = [r for r in robots if r in state.robots]
+def _novel_robots_on(state: InformationState, robots: tuple):
+    """A neighbour's novel robot pair on this robot's robots: the rows it covers (None:
+    all), and the pair marginalised to the robots both hold (on the others it says
+    nothing: zero)."""
+    if state.robots == robots:
+        return None, state.novel_robots, state.novel_robots_vector
+    common = _common(robots, state.robots)
     omega, vector = _marginal(state, "novel_robots", common)
-    into = _rows([list(robots).index(r) for r in common])
-    full = np.zeros((2 * len(robots), 2 * len(robots)))
-    full[np.ix_(into, into)] = omega
-    full_vector = np.zeros(2 * len(robots))
-    full_vector[into] = vector
-    return full, full_vector
+    into, _ = _split(robots, common)
+    return into, omega, vector
+
+
+_TARGET_PAIRS = ("prior_targets", "prior_targets_vector", "novel_targets", "novel_targets_vector")
 
 
 def _targets_on(state: InformationState, targets) -> tuple[dict, np.ndarray]:
     """A neighbour's target pairs on this robot's targets (zero where it lacks one) and
     which it holds."""
+    if state.targets == targets:
+        return {name: getattr(state, name) for name in _TARGET_PAIRS}, np.ones(len(targets), bool)
     theirs = {t: k for k, t in enumerate(state.targets)}
     holds = np.array([t in theirs for t in targets], dtype=bool)
     take = [theirs[t] for t in targets if t in theirs]
     out = {}
-    for name in ("prior_targets", "prior_targets_vector", "novel_targets", "novel_targets_vector"):
+    for name in _TARGET_PAIRS:
         value = getattr(state, name)
         full = np.zeros((len(targets), *value.shape[1:]))
         full[holds] = value[take]
@@ -176,14 +202,12 @@ def _replace_marginal(omega, vector, robots, neighbour, weights, priors):
     replacement adds (fused - own marginal) to Omega_CC and q_C, the marginals being Schur
     complements. A robot the neighbour lacks is then not averaged with nothing (which
     would shrink its information every round)."""
-    common = [r for r in robots if r in neighbour.robots]
+    common = _common(robots, neighbour.robots)
     if not common:
         return omega, vector
-    index = {r: k for k, r in enumerate(robots)}
-    c = _rows([index[r] for r in common])
-    rest = np.setdiff1d(np.arange(omega.shape[0]), c)
-    own_omega, own_vector = _schur(omega, vector, c, rest)
-    their_omega, their_vector = _marginal(neighbour, "prior_robots", common)
+    c, rest = _split(robots, common)
+    own_omega, own_vector = _schur(omega, vector, c, rest, definite=True)
+    their_omega, their_vector = _marginal(neighbour, "prior_robots", common, definite=True)
     w = np.asarray(weights, dtype=float)
     if priors == "information":
         w = w * np.array([np.trace(own_omega), np.trace(their_omega)])
@@ -228,13 +252,16 @@ def average(
     w_self, w_others = metropolis(degree, [d for _, d in received])
     w = np.array([w_self, *w_others])
     states = [own] + [s for s, _ in received]
-    novel = [(own.novel_robots, own.novel_robots_vector)] + [
-        _novel_robots_on(s, own.robots) for s, _ in received
-    ]
-    arrays = {
-        "novel_robots": sum(wk * omega for wk, (omega, _) in zip(w, novel, strict=True)),
-        "novel_robots_vector": sum(wk * q for wk, (_, q) in zip(w, novel, strict=True)),
-    }
+    novel, novel_vector = w_self * own.novel_robots, w_self * own.novel_robots_vector
+    for (state, _), wk in zip(received, w_others, strict=True):
+        rows, omega, vector = _novel_robots_on(state, own.robots)
+        if rows is None:
+            novel += wk * omega
+            novel_vector += wk * vector
+        else:
+            novel[np.ix_(rows, rows)] += wk * omega
+            novel_vector[rows] += wk * vector
+    arrays = {"novel_robots": novel, "novel_robots_vector": novel_vector}
     on = [_targets_on(s, own.targets) for s in states]
     holds = np.stack([h for _, h in on])  # (K, M)
     for name in ("novel_targets", "novel_targets_vector"):
