@@ -141,6 +141,27 @@ def test_consensus_arrays_round_trip_bit_for_bit_as_plain_maps():
     np.testing.assert_array_equal(upper[:, 2], record.prior_targets[:, 1, 1])
 
 
+def test_a_mostly_zero_symmetric_array_goes_sparse_and_comes_back_bit_for_bit():
+    """Novel information touches only what a robot measured: its upper triangle goes as
+    uint32 positions and the entries there (a -0.0 included), fewer bytes than dense."""
+    record = consensus_record()
+    novel = np.zeros((40, 40))
+    novel[3:5, 3:5] = [[2.0, -1e-300], [-1e-300, np.pi]]
+    novel[10, 30] = novel[30, 10] = -0.0
+    record = dataclasses.replace(record, novel_robots=novel)
+    data = msgpack.unpackb(encode(record), raw=False)
+    wire = data["novel_robots"]
+    index = np.frombuffer(wire["index"], "<u4")
+    rows, cols = np.triu_indices(40)
+    assert sorted(zip(rows[index], cols[index], strict=True)) == [(3, 3), (3, 4), (4, 4), (10, 30)]
+    assert np.frombuffer(wire["data"], "<f8").tolist()[:3] == [2.0, -1e-300, np.pi]
+    assert len(wire["data"]) + len(wire["index"]) < 8 * rows.size
+    assert "index" not in data["prior_robots"]  # dense stays dense
+    back = decode(encode(record))
+    assert back.novel_robots.tobytes() == novel.tobytes()
+    assert back.prior_robots.tobytes() == record.prior_robots.tobytes()
+
+
 def test_a_consensus_array_that_is_not_one_is_refused():
     data = msgpack.unpackb(encode(consensus_record()), raw=False)
     data["prior_robots"] = [[1.0, 2.0]]  # a list, not an array map

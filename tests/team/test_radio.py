@@ -3,7 +3,7 @@
 import numpy as np
 
 from safetrack.team.messages import Choice
-from safetrack.team.radio import Radio, encode_records
+from safetrack.team.radio import Radio, RadioCounts, encode_records
 
 POSITIONS = np.array([[0.0, 0.0], [5.0, 0.0], [20.0, 0.0]])  # robot 2 out of everyone's range
 
@@ -19,7 +19,15 @@ def test_range_and_counts():
     assert inbox[2] == []
     assert counts.messages_sent == 3 and counts.messages_delivered == 2
     assert counts.messages_dropped == 0
-    assert counts.bytes_delivered == 2 * len(encode_records(broadcasts()[0]))
+    size = len(encode_records(broadcasts()[0]))
+    assert counts.bytes_delivered == 2 * size
+    # Sent: once per broadcast, heard or not (robot 2 speaks to nobody).
+    assert counts.bytes_sent == {i: len(encode_records(broadcasts()[i])) for i in range(3)}
+    twice = RadioCounts()
+    twice.add(counts)
+    twice.add(counts)
+    assert twice.bytes_sent == {i: 2 * v for i, v in counts.bytes_sent.items()}
+    assert twice.messages_sent == 6
 
 
 def test_dead_robots_neither_send_nor_receive():

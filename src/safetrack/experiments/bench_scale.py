@@ -92,7 +92,8 @@ def format_scale_rows(rows: list[dict]) -> list[str]:
                 f"compute {row['compute_ms']:6.1f} ms (plan {row['plan_ms']:.1f}, safety "
                 f"{row['safety_ms']:.1f}, estimate {row['estimate_ms']:.1f}); per robot per "
                 f"step {row['messages_per_robot']:.1f} messages, {row['bytes_per_robot'] / 1e3:.1f}"
-                f" kB; sub-rounds {row['sub_rounds']:.0f} (planning {row['plan_sub_rounds']:.0f},"
+                f" kB delivered, sent {row['sent_per_robot'] / 1e3:.1f} kB (most "
+                f"{row['sent_max'] / 1e3:.1f} kB); sub-rounds {row['sub_rounds']:.0f} (planning {row['plan_sub_rounds']:.0f},"
                 f" {row['colours']:.0f} colours); true min lambda2 {row['min_lambda2_true']:.2e},"
                 f" min distance {row['min_dist_true']:.2f} m; NEES robots "
                 f"{row['nees_robots']:.2f} targets {row['nees_targets']:.2f}; sq. error robots "
@@ -166,6 +167,8 @@ def _run_row(section: str, result, extra: dict) -> dict:
         "step_wall_ms": median(network, "step_wall_ms"),
         "messages_per_robot": float(np.median([r["messages_sent"] for r in network] / live)),
         "bytes_per_robot": float(np.median([r["bytes_delivered"] for r in network] / live)),
+        "sent_per_robot": float(np.median([r["bytes_sent"] for r in network] / live)),
+        "sent_max": median(network, "bytes_sent_max"),
         "sub_rounds": median(network, "sub_rounds"),
         "plan_sub_rounds": median(network, "plan_sub_rounds"),
         "colours": median(network, "colours"),

@@ -84,19 +84,32 @@ def information(cov: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def local_state(
-    robot: int, predicted: Belief, posterior: Belief, robots=(), targets=()
+    robot: int, predicted: Belief, posterior: Belief, robots=(), targets=(), informed=None
 ) -> InformationState:
     """The state a robot starts its rounds with: the predicted belief's information and
-    what its own update added to it (over the robots and targets its belief holds)."""
+    what its own update added to it (over the robots and targets its belief holds).
+
+    ``informed``: the state positions of the robots its readings involve (itself and the
+    robots it measured). The novel robot pair is exactly H^T R^-1 H on those rows and
+    zero elsewhere; the difference of two inverses is that plus rounding noise
+    everywhere, which is set to the zero it is (so the pair stays sparse, on the wire
+    too)."""
     prior_r, prior_rv = information(predicted.robot_cov, predicted.robot_mean.ravel())
     post_r, post_rv = information(posterior.robot_cov, posterior.robot_mean.ravel())
     prior_t, prior_tv = information(predicted.target_cov, predicted.target_mean)
     post_t, post_tv = information(posterior.target_cov, posterior.target_mean)
+    novel_r, novel_rv = post_r - prior_r, post_rv - prior_rv
+    if informed is not None:
+        outside = np.ones(novel_rv.size, dtype=bool)
+        outside[_rows(informed)] = False
+        novel_r[outside] = 0.0
+        novel_r[:, outside] = 0.0
+        novel_rv[outside] = 0.0
     return InformationState(
         prior_r,
         prior_rv,
-        post_r - prior_r,
-        post_rv - prior_rv,
+        novel_r,
+        novel_rv,
         prior_t,
         prior_tv,
         post_t - prior_t,

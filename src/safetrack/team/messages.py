@@ -26,7 +26,11 @@ Between the robots (carried by the radio, counted in network.csv):
 
 An array is a map ``{"dtype": "<f8", "shape": [...], "data": <bytes>}``: little-endian
 IEEE doubles in C order; with ``"symmetric": true`` (the information matrices) ``data``
-holds only the upper triangle of each trailing n x n matrix, row by row.
+holds only the upper triangle of each trailing n x n matrix, row by row (all the
+triangles one after the other). A mostly-zero symmetric array (novel information: a
+robot's readings inform only the bodies it measured) adds ``"index"``: little-endian
+uint32 positions in that sequence of triangles, and ``data`` holds only the entries
+there (every other entry is zero).
 
 Between the world (simulation only) and one robot node, in order each step:
 
@@ -61,8 +65,9 @@ import numpy as np
 
 from safetrack.errors import SafetrackError
 
-# 2: Report carries the GPS screen (reference 8); 3: Consensus, Turn, arrays (7.4)
-VERSION = 3
+# 2: Report carries the GPS screen (reference 8); 3: Consensus, Turn, arrays (7.4);
+# 4: sparse symmetric arrays
+VERSION = 4
 
 
 class MessageError(SafetrackError):
@@ -239,13 +244,21 @@ _DTYPE = "<f8"
 _SYMMETRIC = {"prior_robots", "novel_robots", "prior_targets", "novel_targets"}
 
 
+_INDEX = "<u4"
+
+
 def _array_to_wire(value: np.ndarray, symmetric: bool) -> dict:
     value = np.ascontiguousarray(value, dtype=_DTYPE)
     out = {"dtype": _DTYPE, "shape": list(value.shape)}
-    if symmetric:  # the upper triangle of each trailing n x n matrix, row by row
-        rows, cols = np.triu_indices(value.shape[-1])
-        return {**out, "symmetric": True, "data": value[..., rows, cols].tobytes()}
-    return {**out, "data": value.tobytes()}
+    if not symmetric:
+        return {**out, "data": value.tobytes()}
+    rows, cols = np.triu_indices(value.shape[-1])  # each trailing matrix's upper triangle
+    upper = value[..., rows, cols].ravel()
+    nonzero = np.flatnonzero(upper.view(np.uint64))  # bits: -0.0 is sent, so it is kept
+    if 12 * nonzero.size < 8 * upper.size:  # an index and a double beat a double each
+        index = nonzero.astype(_INDEX).tobytes()
+        return {**out, "symmetric": True, "index": index, "data": upper[nonzero].tobytes()}
+    return {**out, "symmetric": True, "data": upper.tobytes()}
 
 
 def _array_from_wire(value: Any) -> np.ndarray:
@@ -258,6 +271,10 @@ def _array_from_wire(value: Any) -> np.ndarray:
             return data.reshape(shape)
         n = shape[-1]
         rows, cols = np.triu_indices(n)
+        if "index" in value:
+            upper = np.zeros(int(np.prod(shape[:-2], dtype=int)) * rows.size)
+            upper[np.frombuffer(value["index"], dtype=_INDEX)] = data
+            data = upper
         upper = data.reshape(*shape[:-2], rows.size)
         out = np.empty(shape)
         out[..., rows, cols] = upper

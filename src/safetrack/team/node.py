@@ -400,8 +400,12 @@ class RobotNode:
             )
         predicted, z, self.screened = self.gate.screen(predicted, z)
         posterior = self.estimator.update(predicted, z)
+        own = self.packets[self.robot]
+        informed = [self.position] + [
+            self.members.index(j) for j in own.robot_ids if j in self.members
+        ]
         self.state = consensus.local_state(
-            self.robot, predicted, posterior, self.members, self.targets
+            self.robot, predicted, posterior, self.members, self.targets, informed
         )
         self.estimate_ms = 1e3 * (time.perf_counter() - start)
 

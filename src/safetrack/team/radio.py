@@ -9,7 +9,7 @@ the scenario and its seed. On real robots the real network takes this place.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -27,10 +27,16 @@ class RadioCounts:
     messages_delivered: int = 0  # (broadcast, receiver) deliveries
     messages_dropped: int = 0  # (broadcast, receiver in range) lost to the loss draw
     bytes_delivered: int = 0  # encoded bytes of the delivered broadcasts
+    # Encoded bytes each robot put on the air (a broadcast counts once, however many
+    # robots hear it).
+    bytes_sent: dict[int, int] = field(default_factory=dict)
 
     def add(self, other: RadioCounts) -> None:
         for name in self.__dataclass_fields__:
-            setattr(self, name, getattr(self, name) + getattr(other, name))
+            if name != "bytes_sent":
+                setattr(self, name, getattr(self, name) + getattr(other, name))
+        for robot, size in other.bytes_sent.items():
+            self.bytes_sent[robot] = self.bytes_sent.get(robot, 0) + size
 
 
 class Radio:
@@ -56,6 +62,7 @@ class Radio:
                 continue
             counts.messages_sent += 1
             size = len(encode_records(records))
+            counts.bytes_sent[sender] = counts.bytes_sent.get(sender, 0) + size
             for receiver in inbox:
                 if receiver == sender or not in_range[sender, receiver]:
                     continue
