@@ -289,7 +289,8 @@ class TeamConfig(Strict):
     # information (per target, and once for the robot block), or Metropolis alone.
     consensus_priors: Literal["information", "metropolis"] = "information"
     # consensus: a robot keeps in its belief (and sends) only the robots and targets
-    # within this many metres of its estimate; None = the whole team.
+    # within this many metres of its estimate; None = the whole team. At least
+    # safety_radius + safety.comm_range.
     horizon: PositiveFloat | None = None
     # consensus: its safety filter covers the robots within this many metres of it that
     # its estimated radio graph connects to it; None = 2 safety.comm_range.
@@ -748,6 +749,17 @@ def check_team(scenario: Scenario, n: int, fail) -> None:
             "team.estimation: consensus averages the decoupled belief (reference 2.3) and "
             f"needs model.estimator decoupled, not {scenario.model.estimator}"
         )
+    team, comm = scenario.team, scenario.safety.comm_range
+    if team.estimation == "consensus" and team.horizon is not None:
+        # The robots that link the filter's neighbourhood to the rest of the team lie up
+        # to one radio hop beyond it; a robot must hold them (measured: horizon 25 m with
+        # the 20 m default radius split the true team of 100 robots).
+        radius = team.safety_radius or 2 * comm
+        if team.horizon < radius + comm:
+            fail(
+                f"team.horizon: {team.horizon:g} m must be at least team.safety_radius + "
+                f"safety.comm_range = {radius:g} + {comm:g} m"
+            )
 
 
 def check_gps(scenario: Scenario, n: int, fail) -> None:

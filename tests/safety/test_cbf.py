@@ -61,6 +61,33 @@ def test_safe_now_means_planned_safe(kappa, gamma):
         assert result.lambda2 == pytest.approx(lambda2)
 
 
+@pytest.mark.parametrize("gamma", [1.0, 0.3])
+def test_shared_rows_keep_pairs_apart_whatever_the_others_plan(gamma):
+    """shared (team mode under consensus): every robot filters its own guess of the
+    team's inputs and applies its own row; the rows together keep every pair's
+    discrete-time guarantee, where the joint rows let each count on the other."""
+    config = SafetyConfig(margin_sigmas=2.0, gamma_collision=gamma)
+    shared = SafetyFilter(config, U_MAX, shared=True)
+    rng = np.random.default_rng(int(10 * gamma))
+    for _ in range(60):
+        positions, cov, m = random_safe_configuration(rng, config)
+        n = positions.shape[0]
+        u = np.array(
+            [shared.filter(positions, cov, rng.uniform(-2, 2, (n, 2))).u[k] for k in range(n)]
+        )
+        assert np.all(np.linalg.norm(u, axis=1) <= U_MAX * (1 + 1e-7))
+        iu = np.triu_indices(n, 1)
+        h_now = pairwise_distances(positions)[iu] ** 2 - (config.d_min + m[iu]) ** 2
+        h_planned = pairwise_distances(positions + u)[iu] ** 2 - (config.d_min + m[iu]) ** 2
+        assert np.all(h_planned >= (1 - gamma) * h_now - 1e-6)
+    # Two robots 4 m apart, each sure the other moves away: joint rows let both close in.
+    positions, cov = np.array([[0.0, 0.0], [4.0, 0.0]]), 1e-6 * np.eye(4)
+    guesses = [np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([[-1.0, 0.0], [-1.0, 0.0]])]
+    for safety, apart in ((SafetyFilter(config, U_MAX), False), (shared, True)):
+        u = np.array([safety.filter(positions, cov, g).u[k] for k, g in enumerate(guesses)])
+        assert (np.linalg.norm(np.diff(positions + u, axis=0)) >= config.d_min) == apart
+
+
 def test_a_safe_desired_input_passes_unchanged():
     safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), U_MAX)
     positions = np.array([[0.0, 0.0], [5.0, 0.0], [2.5, 4.0]])

@@ -286,7 +286,7 @@ def test_with_a_horizon_a_robot_holds_only_what_is_near_and_stays_consistent():
     from safetrack.experiments.bench_scale import scale_scenario
 
     scenario = scale_scenario(36, 8, "consensus")
-    local = scenario.model_copy(update={"team": scenario.team.model_copy(update={"horizon": 25.0})})
+    local = scenario.model_copy(update={"team": scenario.team.model_copy(update={"horizon": 30.0})})
     result = run_team(local)
     beliefs = result.team["arrays"]["beliefs_robots"]  # (T+1, N, N, 2)
     for t in range(2, 9):  # (step 0's estimates, from the prior, move a lot in step 1)
@@ -294,12 +294,12 @@ def test_with_a_horizon_a_robot_holds_only_what_is_near_and_stays_consistent():
         assert held[np.arange(36), np.arange(36)].all()  # itself, always
         own = beliefs[t, np.arange(36), np.arange(36)]
         gap = np.linalg.norm(beliefs[t] - own[:, None], axis=-1)
-        assert np.all(gap[held] <= 25.0 + 2 * scenario.robots.u_max + 1.0)
+        assert np.all(gap[held] <= 30.0 + 2 * scenario.robots.u_max + 1.0)
         assert held.sum(axis=1).max() < 36
     assert min(m["lambda2_true"] for m in result.metrics[1:]) > 0
     assert min(m["min_dist_true"] for m in result.metrics[1:]) > scenario.safety.d_min - 0.5
     assert np.mean([m["nees_robots"] for m in result.metrics[4:]]) <= 1.5
     assert np.mean([m["nees_targets"] for m in result.metrics[4:]]) <= 1.5
     whole = run_team(scale_scenario(36, 3, "consensus"))
-    sent = lambda r: np.median([row["bytes_delivered"] for row in r.network[1:4]])  # noqa: E731
+    sent = lambda r: np.median([row["bytes_sent"] for row in r.network[1:4]])  # noqa: E731
     assert sent(result) < 0.75 * sent(whole)

@@ -127,6 +127,11 @@ def test_relay_scenario_survives_a_death_and_loss(tmp_path):
             [],
             "team.estimation: consensus averages the decoupled belief",
         ),
+        (
+            {"team": {"estimation": "consensus", "horizon": 5.0}},
+            [],
+            "team.horizon: 5 m must be at least team.safety_radius + safety.comm_range",
+        ),
         ({"network": {"loss": 1.0}}, [], "network.loss"),
         ({}, ["--loss", "-0.1"], "--loss: Input should be greater than or equal to 0 (got -0.1)"),
         ({"failures": [{"robot": 4, "step": 3}]}, [], "failures.0.robot: no robot 4"),

@@ -125,11 +125,23 @@ def _rows(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 class SafetyFilter:
-    """The CBF-QP of reference 2.7 for a team with speed limit ``u_max`` (m per step)."""
+    """The CBF-QP of reference 2.7 for a team with speed limit ``u_max`` (m per step).
 
-    def __init__(self, config: SafetyConfig, u_max: float):
+    ``shared``: the filter of one robot among others that each filter on their own
+    beliefs (team mode under consensus, reference 7.4): every collision row is split into
+    each robot's share, 2 d^T u_i >= -gamma h / 2 and -2 d^T u_j >= -gamma h / 2 (the
+    shared responsibility of Wang, Ames and Egerstedt, "Safety barrier certificates for
+    collisions-free multirobot systems", IEEE Trans. Robotics 33(3), 2017). The two
+    shares add up to the pair's row, so the pair stays safe whatever input the other
+    robot's own filter chose, as long as it kept its share (on estimates that agree), where
+    the joint row lets this robot's plan count on the other robot moving away.
+    u = 0 keeps every share of a safe pair (h >= 0), and so does any scaling of u.
+    """
+
+    def __init__(self, config: SafetyConfig, u_max: float, shared: bool = False):
         self.config = config
         self.u_max = u_max
+        self.shared = shared
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
         # Tighter than the defaults: the slack penalty makes the objective's scale large,
@@ -221,11 +233,17 @@ class SafetyFilter:
             scale, c = 1.0, -0.5 * h**3
             binds = 0.5 * h**3 <= reach / 2
         i, j, d, c = i[binds], j[binds], d[binds], c[binds]
-        a = np.zeros((len(i), n, 2))
         rows = np.arange(len(i))
-        a[rows, i], a[rows, j] = scale * d, -scale * d
-        names = np.array([f"collision({p},{q})" for p, q in zip(i, j, strict=True)], dtype=str)
-        return a.reshape(len(i), 2 * n), c, names.reshape(len(i))
+        names = [f"collision({p},{q})" for p, q in zip(i, j, strict=True)]
+        if self.shared:  # robot i's share, then robot j's
+            a = np.zeros((2 * len(i), n, 2))
+            a[rows, i], a[len(i) + rows, j] = scale * d, -scale * d
+            c = np.concatenate([c, c]) / 2
+            names = [f"{name}[{p}]" for name, p in zip(names * 2, [*i, *j], strict=True)]
+        else:
+            a = np.zeros((len(i), n, 2))
+            a[rows, i], a[rows, j] = scale * d, -scale * d
+        return a.reshape(len(a), 2 * n), c, np.array(names, dtype=str).reshape(len(a))
 
     # -- QP -------------------------------------------------------------------------------
     def _solve(self, u_des, a, c, names):

@@ -134,7 +134,11 @@ class RobotNode:
         )
         self.estimator = make_estimator(self.model)
         self.planner = get_planner(s.planner)
-        self.safety = SafetyFilter(s.safety, s.robots.u_max)
+        # Under consensus the robots' beliefs differ: each keeps its share of a pair's
+        # collision row (flood: every robot solves the same QP, the joint rows hold).
+        self.safety = SafetyFilter(
+            s.safety, s.robots.u_max, shared=s.team.estimation == "consensus"
+        )
         self.candidates = closed_loop_inputs(s.planner.candidates, s.robots.u_max)
         self.hops = s.team.max_hops or max(len(self.members) - 1, 1)
         self.position = index[self.robot]
