@@ -131,7 +131,8 @@ def test_consensus_and_parallel_give_the_memory_numbers_over_zenoh():
     transport = ZenohTransport(step_timeout=2.0)
     zenoh_run = run_team(scenario, transport=transport)
     assert numeric(zenoh_run.metrics) == numeric(memory.metrics)
-    wall = ("step_wall_ms", "transport_bytes")  # the world <-> robot traffic differs
+    # Wall times, and the world <-> robot traffic, differ.
+    wall = ("step_wall_ms", "transport_bytes", "compute_ms_median", "compute_ms_max")
     assert [{k: v for k, v in r.items() if k not in wall} for r in zenoh_run.network] == [
         {k: v for k, v in r.items() if k not in wall} for r in memory.network
     ]

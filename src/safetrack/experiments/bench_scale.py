@@ -89,8 +89,10 @@ def format_scale_rows(rows: list[dict]) -> list[str]:
             held = "whole team" if row["horizon"] is None else f"horizon {row['horizon']:g} m"
             lines.append(
                 f"team scale N={row['N']:<4} {row['estimation']:9s} ({held:14s}): per-robot "
-                f"compute {row['compute_ms']:6.1f} ms (plan {row['plan_ms']:.1f}, safety "
-                f"{row['safety_ms']:.1f}, estimate {row['estimate_ms']:.1f}); per robot per "
+                f"compute {row['compute_ms']:6.1f} ms slowest, {row['compute_median_ms']:.1f} "
+                f"ms median (slowest plan {row['plan_ms']:.1f}, safety "
+                f"{row['safety_ms']:.1f}, estimate {row['estimate_ms']:.1f}), step wall "
+                f"{row['step_wall_ms']:.0f} ms; per robot per "
                 f"step {row['messages_per_robot']:.1f} messages, {row['bytes_per_robot'] / 1e3:.1f}"
                 f" kB delivered, sent {row['sent_per_robot'] / 1e3:.1f} kB (most "
                 f"{row['sent_max'] / 1e3:.1f} kB); sub-rounds {row['sub_rounds']:.0f} "
@@ -147,21 +149,22 @@ def scale_scenario(n: int, steps: int, estimation: str, planning: str = "paralle
 
 
 def _run_row(section: str, result, extra: dict) -> dict:
-    """Medians over steps 2.. of a team run: per-robot compute (the slowest robot's plan,
-    safety filter and estimate), radio traffic per robot, sub-rounds; safety on the truth
+    """Medians over steps 2.. of a team run: per-robot compute (the slowest and the median
+    robot's own plan + safety filter + estimate; the parts: the slowest robot's each),
+    radio traffic per robot, sub-rounds; safety on the truth
     from step 1; mean NEES and errors from step 5."""
     metrics, network = result.metrics[2:], result.network[2:]
     n = result.true_robots.shape[1]
     live = np.array([r["live_robots"] for r in network])
     median = lambda rows, key: float(np.median([r[key] for r in rows]))  # noqa: E731
-    compute = [r["plan_ms"] + r["safety_ms"] + r["estimate_ms"] for r in metrics]
     late = _late(result.metrics)
     return {
         "section": section,
         "N": n,
         **extra,
         "steps": result.scenario.steps,
-        "compute_ms": float(np.median(compute)),
+        "compute_ms": median(network, "compute_ms_max"),  # the slowest robot's own
+        "compute_median_ms": median(network, "compute_ms_median"),  # the median robot's
         "plan_ms": median(metrics, "plan_ms"),
         "safety_ms": median(metrics, "safety_ms"),
         "estimate_ms": median(metrics, "estimate_ms"),

@@ -49,6 +49,8 @@ NETWORK_COLUMNS = (
     "bytes_delivered",
     "bytes_sent",
     "bytes_sent_max",
+    "compute_ms_median",
+    "compute_ms_max",
     "belief_spread_robots",
     "belief_spread_targets",
     "step_wall_ms",
@@ -111,6 +113,7 @@ def run_team(
                 (sub_rounds, 0, 0),
                 counts,
                 reports,
+                {},
                 1e3 * (time.perf_counter() - start),
                 0,
                 0,
@@ -165,6 +168,7 @@ def run_team(
                     (sub_rounds, plan_sub_rounds, _colours(actions)),
                     counts,
                     reports,
+                    actions,
                     1e3 * (time.perf_counter() - start),
                     timeouts_after - timeouts_before,
                     bytes_after - bytes_before,
@@ -395,11 +399,17 @@ def _colours(actions) -> int:
 
 
 def _network_row(
-    t, alive, rounds, counts, reports, wall_ms, timeouts, transport_bytes, world_targets
+    t, alive, rounds, counts, reports, actions, wall_ms, timeouts, transport_bytes, world_targets
 ):
     """rounds: the step's sub-rounds, those of its planning phase, and the colours."""
     sub_rounds, plan_sub_rounds, colours = rounds
     live = np.flatnonzero(alive)
+    # Each robot's own compute of the step: its plan, safety filter and estimate.
+    compute = [
+        reports[i].estimate_ms
+        + (actions[i].plan_ms + actions[i].safety_ms if actions.get(i) is not None else 0.0)
+        for i in live
+    ]
     n = alive.size
     m = world_targets
     robots, targets = _estimates({i: reports[i] for i in live}, n, m)
@@ -415,6 +425,8 @@ def _network_row(
         "bytes_delivered": counts.bytes_delivered,
         "bytes_sent": sum(counts.bytes_sent.values()),
         "bytes_sent_max": max(counts.bytes_sent.values(), default=0),
+        "compute_ms_median": float(np.median(compute)),
+        "compute_ms_max": float(np.max(compute)),
         "belief_spread_robots": _spread(robots[live][:, live]),
         "belief_spread_targets": _spread(targets[live]),
         "step_wall_ms": wall_ms,
