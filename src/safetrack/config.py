@@ -78,6 +78,10 @@ class ModelConfig(Strict):
     sensing_range: PositiveFloat | None = None  # m; None = every pair is measured
     gps_denied: list[Annotated[int, Field(ge=0)]] = []  # robots without GPS
     estimator: Literal["decoupled", "joint"] = "decoupled"
+    # Decoupled target update: add each observer's position uncertainty to its readings'
+    # noise, R + J P_i J^T (the robot-error term the paper's filter drops; false = the
+    # paper's filter, overconfident about targets when robots are uncertain).
+    observer_uncertainty: bool = False
     # Iterated EKF: re-linearise this many times at the running posterior mean (1 = EKF).
     ekf_iterations: Annotated[int, Field(ge=1, le=100)] = 20
 
@@ -705,6 +709,11 @@ def check_scenario(scenario: Scenario, where: str) -> None:
                 fail("targets.motion.waypoints: each route is a non-empty list of [x, y]")
     if any(i >= n for i in scenario.model.gps_denied):
         fail(f"model.gps_denied: indices must be below the {n} robots")
+    if scenario.model.observer_uncertainty and scenario.model.estimator != "decoupled":
+        fail(
+            "model.observer_uncertainty: a term of the decoupled target update; the joint "
+            "estimator carries the robot-target correlations itself"
+        )
     check_team(scenario, n, fail)
     check_gps(scenario, n, fail)
     if scenario.safety.enabled and robots is not None and n > 1:

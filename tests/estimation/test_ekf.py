@@ -170,6 +170,45 @@ def test_iterated_update_converges_from_a_very_poor_prior():
     assert np.max(errors[20]) < 1.0
 
 
+def test_observer_uncertainty_adds_j_p_jt_to_the_reading_noise():
+    """model.observer_uncertainty: the hand case above with the robot's position
+    covariance c I: a and b are orthogonal, so J c I J^T = c diag(|a|^2, |b|^2) and S
+    stays diagonal; with c = 0 it is the paper's update."""
+    model = SystemModel.from_config(ModelConfig(ekf_iterations=1))
+    z = measurements(1, 1, targets=[[[5.5, math.atan2(4, 3) + 0.1]]])
+    prior = (np.array([[3.0, 4.0]]), np.eye(2)[None], np.zeros((1, 2)), z, model)
+    paper = update_targets(*prior)
+    for got, want in zip(update_targets(*prior, np.zeros((1, 2, 2))), paper, strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+    c, ds2 = 0.7, 25.25
+    x, P = update_targets(*prior, c * np.eye(2)[None])
+    a = np.array([3.0, 4.0]) / math.sqrt(ds2)
+    b = np.array([-4.0, 3.0]) / ds2
+    s0, s1 = 25 / ds2 + 0.34 + c * a @ a, 25 / ds2**2 + 0.0025 + c * b @ b
+    np.testing.assert_allclose(x[0], [3, 4] + a * 0.5 / s0 + b * 0.1 / s1, rtol=1e-12)
+    expected_P = np.eye(2) - np.outer(a, a) / s0 - np.outer(b, b) / s1
+    np.testing.assert_allclose(P[0], expected_P, rtol=1e-12, atol=1e-15)
+
+
+def test_observer_uncertainty_makes_the_target_filter_consistent():
+    """The paper's decoupled filter treats the robots' positions as known and is
+    overconfident about targets (NEES about 4 on paper-n4m5); adding each observer's
+    position covariance to its readings' noise brings the mean NEES per dimension to
+    about 1, without larger errors."""
+    from safetrack.config import load_scenario
+    from safetrack.sim.loop import run_scenario
+
+    late = {}
+    for flag in (False, True):
+        scenario = load_scenario("paper-n4m5", steps=60)
+        model = scenario.model.model_copy(update={"observer_uncertainty": flag})
+        rows = run_scenario(scenario.model_copy(update={"model": model})).metrics[5:]
+        late[flag] = {k: np.mean([r[k] for r in rows]) for k in ("nees_targets", "sq_err_targets")}
+    assert late[False]["nees_targets"] > 2.5
+    assert 0.5 < late[True]["nees_targets"] < 1.5
+    assert late[True]["sq_err_targets"] < 1.1 * late[False]["sq_err_targets"]
+
+
 def test_each_target_updates_alone():
     """The iterated update runs the targets as a batch and drops each one once it has
     converged; every target's posterior is the one it gets updated on its own."""

@@ -57,5 +57,6 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
     assert {r["scenario"] for r in by("team_consensus")} == {
         "team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5"
     }  # fmt: skip
+    assert {r["observer_uncertainty"] for r in by("team_consensus")} == {False, True}
     (cold,) = by("cold_plan")
     assert 1e3 * cold["median_wall_s"] > cold["median_startup_ms"] > 0

@@ -132,6 +132,11 @@ def test_relay_scenario_survives_a_death_and_loss(tmp_path):
             [],
             "team.horizon: 5 m must be at least team.safety_radius + safety.comm_range",
         ),
+        (
+            {"model": {"estimator": "joint", "observer_uncertainty": True}},
+            [],
+            "model.observer_uncertainty: a term of the decoupled target update",
+        ),
         ({"network": {"loss": 1.0}}, [], "network.loss"),
         ({}, ["--loss", "-0.1"], "--loss: Input should be greater than or equal to 0 (got -0.1)"),
         ({"failures": [{"robot": 4, "step": 3}]}, [], "failures.0.robot: no robot 4"),

@@ -245,20 +245,39 @@ def _target_residuals(target_positions, robot_positions, z, model, targets):
     return valid, delta, var, r
 
 
+def _whitened(J, var, r, observer_cov):
+    """Whitened Jacobians (M, N, m, 2) and residuals (M, N, m) of the robot-target
+    readings: L^-1 J and L^-1 r with L L^T = R + J P_i J^T, the reading's noise plus its
+    observer's position uncertainty (dh/dp_observer = -J; ``observer_cov`` (N, 2, 2), the
+    robots' position covariances, taken as independent of the target)."""
+    noise = var[..., :, None] * np.eye(var.shape[-1]) + J @ observer_cov[None] @ np.swapaxes(
+        J, -1, -2
+    )
+    root = np.linalg.cholesky(noise)
+    return np.linalg.solve(root, J), np.linalg.solve(root, r[..., None])[..., 0]
+
+
 def target_terms(
     target_positions: np.ndarray,
     robot_positions: np.ndarray,
     z: Measurements,
     model: SystemModel,
     targets: np.ndarray | None = None,
+    observer_cov: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every robot's measurement of every target, linearised at target positions (M, 2)
     and robot positions (N, 2): per pair the information J^T R^-1 J (M, N, 2, 2) and
     J^T R^-1 r (M, N, 2) on the target's position (on the robot's they are the same and
     the negative), and the whitened residuals (M, N m). ``targets`` (M,) picks which of
-    z's targets the M positions are (default: all, in order)."""
+    z's targets the M positions are (default: all, in order). With ``observer_cov`` (N,
+    2, 2) each reading's noise is R + J P_i J^T (``model.observer_uncertainty``)."""
     valid, delta, var, r = _target_residuals(target_positions, robot_positions, z, model, targets)
     J = model.target_sensor.jacobian(delta) * valid[..., None]  # (M, N, m, 2)
+    if observer_cov is not None:
+        Jw, rw = _whitened(J, var, r, observer_cov)
+        info = np.swapaxes(Jw, -1, -2) @ Jw
+        grad = np.einsum("bkmi,bkm->bki", Jw, rw)
+        return info, grad, rw.reshape(target_positions.shape[0], -1)
     info = np.swapaxes(J / var[..., None], -1, -2) @ J  # J^T R^-1 J
     grad = np.einsum("bkmi,bkm->bki", J, r / var)
     return info, grad, (r / np.sqrt(var)).reshape(target_positions.shape[0], -1)
@@ -270,9 +289,13 @@ def target_whitened_residuals(
     z: Measurements,
     model: SystemModel,
     targets: np.ndarray | None = None,
+    observer_cov: np.ndarray | None = None,
 ) -> np.ndarray:
     """The whitened residuals (M, N m) of :func:`target_terms` alone (for MAP costs)."""
-    _, _, var, r = _target_residuals(target_positions, robot_positions, z, model, targets)
+    valid, delta, var, r = _target_residuals(target_positions, robot_positions, z, model, targets)
+    if observer_cov is not None:
+        J = model.target_sensor.jacobian(delta) * valid[..., None]
+        return _whitened(J, var, r, observer_cov)[1].reshape(target_positions.shape[0], -1)
     return (r / np.sqrt(var)).reshape(target_positions.shape[0], -1)
 
 
@@ -304,10 +327,13 @@ def update_targets(
     robot_positions: np.ndarray,
     z: Measurements,
     model: SystemModel,
+    observer_cov: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Every target's update from every robot's measurement of it, batched over targets.
 
-    mean: (M, d), cov: (M, d, d) prior; robot_positions: (N, 2), taken as known.
+    mean: (M, d), cov: (M, d, d) prior; robot_positions: (N, 2), taken as known (the
+    paper's filter), or with ``observer_cov`` (N, 2, 2) as uncertain, their position
+    covariances added to each reading's noise.
     """
     d = mean.shape[1]
     seen = np.flatnonzero(z.targets_valid.any(axis=0))
@@ -316,12 +342,12 @@ def update_targets(
         if seen.size:
             sub = replace(z, targets=z.targets[:, seen], targets_valid=z.targets_valid[:, seen])
             mean[seen], cov[seen] = update_targets(
-                mean[seen], cov[seen], robot_positions, sub, model
+                mean[seen], cov[seen], robot_positions, sub, model, observer_cov
             )
         return mean, cov
 
     def measure(x, rows):
-        info, grad, whitened = target_terms(x[:, :2], robot_positions, z, model, rows)
+        info, grad, whitened = target_terms(x[:, :2], robot_positions, z, model, rows, observer_cov)
         # The measurements inform positions only: the information sits in the p block.
         Lambda = np.zeros((rows.size, d, d))
         Lambda[:, :2, :2] = info.sum(axis=1)
@@ -330,14 +356,16 @@ def update_targets(
         return Lambda, eta, whitened
 
     def residual(x, rows):
-        return target_whitened_residuals(x[:, :2], robot_positions, z, model, rows)
+        return target_whitened_residuals(x[:, :2], robot_positions, z, model, rows, observer_cov)
 
     iterations = 1 if model.target_sensor.linear else model.ekf_iterations
     return iterated_update(mean, cov, measure, residual, iterations)
 
 
 class DecoupledEKF:
-    """The paper's estimator: robots first, then targets at the robots' posterior means."""
+    """The paper's estimator: robots first, then targets at the robots' posterior means
+    (``model.observer_uncertainty``: with the robots' posterior position covariances in
+    the target readings' noise)."""
 
     def __init__(self, model: SystemModel):
         self.model = model
@@ -347,7 +375,12 @@ class DecoupledEKF:
 
     def update(self, belief: Belief, z: Measurements) -> Belief:
         robot_mean, robot_cov = update_robots(belief.robot_mean, belief.robot_cov, z, self.model)
+        observer_cov = None
+        if self.model.config.observer_uncertainty:
+            n = robot_mean.shape[0]
+            blocks = robot_cov.reshape(n, 2, n, 2).transpose(0, 2, 1, 3)
+            observer_cov = blocks[np.arange(n), np.arange(n)]  # (N, 2, 2) each P_ii
         target_mean, target_cov = update_targets(
-            belief.target_mean, belief.target_cov, robot_mean, z, self.model
+            belief.target_mean, belief.target_cov, robot_mean, z, self.model, observer_cov
         )
         return Belief(robot_mean, robot_cov, target_mean, target_cov)
