@@ -9,7 +9,13 @@ from problems import random_belief
 
 from safetrack.config import ModelConfig
 from safetrack.estimation.belief import Belief
-from safetrack.estimation.ekf import DecoupledEKF, joseph_update, update_robots, update_targets
+from safetrack.estimation.ekf import (
+    DecoupledEKF,
+    compressed,
+    joseph_update,
+    update_robots,
+    update_targets,
+)
 from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements, draw_measurements
 
@@ -168,6 +174,24 @@ def test_iterated_update_converges_from_a_very_poor_prior():
     assert np.median(errors[1]) > 10.0
     assert np.median(errors[20]) < 0.2
     assert np.max(errors[20]) < 1.0
+
+
+def test_compressed_carries_the_information_of_a_few_rows_exactly():
+    """A robot's own readings inform a few rows: the pseudo-measurement is built on those
+    alone (rows outside are zero columns of H) and still has H^T H = Lambda, H^T y = eta;
+    with no information at all it is one zero row."""
+    rng = np.random.default_rng(5)
+    a = rng.standard_normal((3, 4))
+    Lambda, eta = np.zeros((1, 10, 10)), np.zeros((1, 10))
+    rows = np.array([1, 2, 6, 7])
+    Lambda[0][np.ix_(rows, rows)] = a.T @ a  # rank 3 on 4 rows
+    eta[0, rows] = a.T @ rng.standard_normal(3)
+    y, H = compressed(Lambda, eta)
+    assert H.shape == (1, 4, 10) and not H[0][:, np.setdiff1d(np.arange(10), rows)].any()
+    np.testing.assert_allclose(H[0].T @ H[0], Lambda[0], atol=1e-12)
+    np.testing.assert_allclose(H[0].T @ y[0], eta[0], atol=1e-12)
+    y, H = compressed(np.zeros((1, 10, 10)), np.zeros((1, 10)))
+    assert not H.any() and not y.any()
 
 
 def test_observer_uncertainty_adds_j_p_jt_to_the_reading_noise():

@@ -188,6 +188,8 @@ def compressed(Lambda: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndar
     measured."""
     if Lambda.shape[0] == 1:
         support = np.flatnonzero(np.any(Lambda[0] != 0.0, axis=1))
+        if support.size == 0:  # no information: one zero row, which changes nothing
+            return np.zeros((1, 1)), np.zeros((1, 1, Lambda.shape[-1]))
         if support.size < Lambda.shape[-1]:
             y, h = compressed(Lambda[:, support[:, None], support], eta[:, support])
             H = np.zeros((1, support.size, Lambda.shape[-1]))
