@@ -289,6 +289,9 @@ class TeamConfig(Strict):
     # consensus_rounds rounds of consensus on information with the neighbours (7.4).
     estimation: Literal["flood", "consensus"] = "flood"
     consensus_rounds: Annotated[int, Field(ge=1)] = 3
+    # consensus: after the L rounds each robot linearises its own target readings again at
+    # the fused target estimate, and L more rounds average those target pairs (7.4).
+    consensus_target_pass: bool = False
     # The weights of the prior pairs' average: Metropolis weights scaled by each pair's
     # information (per target, and once for the robot block), or Metropolis alone.
     consensus_priors: Literal["information", "metropolis"] = "information"

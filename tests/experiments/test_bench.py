@@ -7,6 +7,7 @@ import numpy as np
 
 from safetrack.cli import main
 from safetrack.experiments.bench import SECTIONS
+from safetrack.experiments.bench_scale import CONSENSUS_VARIANTS
 
 
 def test_every_bench_section_runs_quickly(tmp_path, capsys):
@@ -57,6 +58,6 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
     assert {r["scenario"] for r in by("team_consensus")} == {
         "team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5"
     }  # fmt: skip
-    assert {r["observer_uncertainty"] for r in by("team_consensus")} == {False, True}
+    assert {r["variant"] for r in by("team_consensus")} == {v[0] for v in CONSENSUS_VARIANTS}
     (cold,) = by("cold_plan")
     assert 1e3 * cold["median_wall_s"] > cold["median_startup_ms"] > 0

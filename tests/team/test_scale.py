@@ -303,3 +303,69 @@ def test_with_a_horizon_a_robot_holds_only_what_is_near_and_stays_consistent():
     whole = run_team(scale_scenario(36, 3, "consensus"))
     sent = lambda r: np.median([row["bytes_sent"] for row in r.network[1:4]])  # noqa: E731
     assert sent(result) < 0.75 * sent(whole)
+
+
+def test_the_target_pass_removes_the_bias_of_fusing_local_linearisations():
+    """With a radio graph that is complete, consensus has every reading, yet fusing
+    range-bearing pairs each linearised at its robot's own local posterior biases the
+    targets (errors about 2x the centralized filter's). The target pass linearises every
+    robot's readings again at the fused estimate: errors within 1.3x, NEES about 1.
+    (With observer_uncertainty on both sides: the paper's filter is overconfident.)"""
+    from safetrack.config import load_scenario
+    from safetrack.experiments.bench_scale import _accuracy, _run_row, _with_team
+    from safetrack.sim.loop import run_scenario
+
+    scenario = load_scenario("paper-n4m5")
+    scenario = scenario.model_copy(
+        update={
+            "model": scenario.model.model_copy(update={"observer_uncertainty": True}),
+            "safety": scenario.safety.model_copy(update={"comm_range": 40.0}),
+        }
+    )
+    scenario = _with_team(scenario, planning="parallel", estimation="consensus", consensus_rounds=1)
+    central = _accuracy(run_scenario(scenario))
+    ratio = {}
+    for second in (False, True):
+        row = _run_row("x", run_team(_with_team(scenario, consensus_target_pass=second)), {})
+        ratio[second] = row["sq_err_targets"] / central["sq_err_targets"]
+        if second:
+            assert row["nees_targets"] <= 1.5
+    assert ratio[False] > 1.5 and ratio[True] < 1.3
+
+
+def test_the_target_pass_pair_is_one_iterated_ekf_step_from_the_fused_estimate():
+    """target_pass keeps the last round's target priors and linearises the robot's own
+    reading at the fused estimate x_f: prior + its pair is the iterated EKF's iterate
+    x = xbar + K (z - h(x_f) - H (xbar - x_f)), P = (I - K H) Pbar; an unseen target gets
+    no information; there is no robot block."""
+    from safetrack.config import ModelConfig
+    from safetrack.models.measurements import Measurements
+
+    rng = np.random.default_rng(8)
+    state = random_state(rng, 0, n=2, m=2)
+    model = SystemModel.from_config(ModelConfig())
+    robots = np.array([[0.0, 0.0], [4.0, 0.0]])
+    x_f = np.array([[2.0, 3.0], [9.0, 9.0]])
+    fused = Belief(robots, 0.1 * np.eye(4), x_f, np.tile(np.eye(2), (2, 1, 1)))
+    z_t = np.zeros((2, 2, 2))
+    z_t[0, 0] = [3.9, 1.0]  # robot 0 reads target 0 (range, bearing); nothing else
+    valid = np.zeros((2, 2), dtype=bool)
+    valid[0, 0] = True
+    z = Measurements(
+        np.zeros((2, 2)), np.zeros(2, bool), np.zeros((2, 2, 2)), np.zeros((2, 2), bool), z_t, valid
+    )
+    out = consensus.target_pass(0, state, fused, z, model)
+    assert out.robots == () and out.prior_robots.shape == (0, 0) and out.weights == {0: 1.0}
+    np.testing.assert_array_equal(out.prior_targets, state.prior_targets)
+    assert not out.novel_targets[1].any() and not out.novel_targets_vector[1].any()
+    sensor = model.target_sensor
+    delta = x_f[0] - robots[0]
+    H, R = sensor.jacobian(delta), np.diag(sensor.noise_variances(delta))
+    P_bar = np.linalg.inv(state.prior_targets[0])
+    x_bar = P_bar @ state.prior_targets_vector[0]
+    K = P_bar @ H.T @ np.linalg.inv(H @ P_bar @ H.T + R)
+    innovation = sensor.residual(z_t[0, 0], sensor.h(delta)) - H @ (x_bar - x_f[0])
+    omega = state.prior_targets[0] + out.novel_targets[0]
+    np.testing.assert_allclose(np.linalg.inv(omega), (np.eye(2) - K @ H) @ P_bar, atol=1e-12)
+    mean = np.linalg.solve(omega, state.prior_targets_vector[0] + out.novel_targets_vector[0])
+    np.testing.assert_allclose(mean, x_bar + K @ innovation, atol=1e-10)

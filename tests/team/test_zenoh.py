@@ -122,10 +122,13 @@ def test_a_robot_too_slow_for_the_step_timeout_gets_zero_input(tmp_path):
 
 def test_consensus_and_parallel_give_the_memory_numbers_over_zenoh():
     """Consensus records (binary arrays), Turns and Choices over real sessions: the same
-    run as in memory, bit for bit in every non-timing column."""
+    run as in memory, bit for bit in every non-timing column; the target pass's records
+    (no robot block) included."""
     data = load_scenario("paper-n5m5", steps=5).model_dump(mode="json")
-    data["model"]["sensing_range"] = 5.0
-    data["team"].update(estimation="consensus", planning="parallel", consensus_rounds=2)
+    data["model"].update(sensing_range=5.0, observer_uncertainty=True)
+    data["team"].update(
+        estimation="consensus", planning="parallel", consensus_rounds=2, consensus_target_pass=True
+    )
     scenario = Scenario.model_validate(data)
     memory = run_team(scenario)
     transport = ZenohTransport(step_timeout=2.0)

@@ -364,6 +364,16 @@ def update_targets(
     return iterated_update(mean, cov, measure, residual, iterations)
 
 
+def observer_covariances(robot_cov: np.ndarray, model: SystemModel) -> np.ndarray | None:
+    """Each robot's position covariance P_ii (N, 2, 2) for the target update, with
+    ``model.observer_uncertainty``; else None (the paper's filter)."""
+    if not model.config.observer_uncertainty:
+        return None
+    n = robot_cov.shape[0] // 2
+    blocks = robot_cov.reshape(n, 2, n, 2).transpose(0, 2, 1, 3)
+    return blocks[np.arange(n), np.arange(n)]
+
+
 class DecoupledEKF:
     """The paper's estimator: robots first, then targets at the robots' posterior means
     (``model.observer_uncertainty``: with the robots' posterior position covariances in
@@ -377,11 +387,7 @@ class DecoupledEKF:
 
     def update(self, belief: Belief, z: Measurements) -> Belief:
         robot_mean, robot_cov = update_robots(belief.robot_mean, belief.robot_cov, z, self.model)
-        observer_cov = None
-        if self.model.config.observer_uncertainty:
-            n = robot_mean.shape[0]
-            blocks = robot_cov.reshape(n, 2, n, 2).transpose(0, 2, 1, 3)
-            observer_cov = blocks[np.arange(n), np.arange(n)]  # (N, 2, 2) each P_ii
+        observer_cov = observer_covariances(robot_cov, self.model)
         target_mean, target_cov = update_targets(
             belief.target_mean, belief.target_cov, robot_mean, z, self.model, observer_cov
         )

@@ -110,9 +110,8 @@ def format_scale_rows(rows: list[dict]) -> list[str]:
                 f"{row['colours_median']:.0f} colours"
             )
         elif row["section"] == "team_consensus":
-            target_update = "+observer noise" if row["observer_uncertainty"] else "paper filter"
             lines.append(
-                f"consensus {row['scenario']:17s} {target_update:15s} L={row['rounds']:<2}: "
+                f"consensus {row['scenario']:17s} {row['variant']:15s} L={row['rounds']:<2}: "
                 f"NEES robots "
                 f"{row['nees_robots']:.2f} targets {row['nees_targets']:.2f} (centralized "
                 f"{row['central_nees_robots']:.2f} / {row['central_nees_targets']:.2f}); "
@@ -248,30 +247,46 @@ def bench_parallel_agreement(sizes=(10, 20, 50, 100), problems: int = 10) -> lis
     return rows
 
 
+# team-consensus's target updates: (label, model.observer_uncertainty, the target pass)
+CONSENSUS_VARIANTS = (
+    ("paper filter", False, False),
+    ("+observer noise", True, False),
+    ("+obs., 2nd pass", True, True),
+)
+
+
 def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[dict]:
     """Consensus on information against the centralized run and flood, on
     team-n20m20-range (whole-team beliefs) and the paper settings (sensing range unlimited:
-    sequential planning), for L rounds, with the paper's target update and with
-    ``model.observer_uncertainty`` (both sides the same filter): mean NEES per dimension
-    from step 5, squared errors and traces as ratios to the centralized run's, messages
-    and bytes per robot per step against flood."""
+    sequential planning), for L rounds, with the paper's target update, with
+    ``model.observer_uncertainty`` (both sides the same filter), and with that and
+    ``team.consensus_target_pass``: mean NEES per dimension from step 5, squared errors
+    and traces as ratios to the centralized run's, messages and bytes per robot per step
+    against flood."""
     from safetrack.config import load_scenario
     from safetrack.sim.loop import run_scenario
     from safetrack.team.launch import run_team
 
     rows = []
     for name in ("team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5"):
-        for observer in (False, True):
+        references: dict[bool, tuple] = {}
+        for label, observer, second_pass in CONSENSUS_VARIANTS:
             scenario = load_scenario(name, steps=steps)
             model = scenario.model.model_copy(update={"observer_uncertainty": observer})
             # The choices are exchanged (parallel; sequential without a sensing range), so
             # that robots whose beliefs differ still plan one joint input.
             base = _with_team(scenario.model_copy(update={"model": model}), planning="parallel")
-            central = _accuracy(run_scenario(base))
-            flood = _run_row("team_consensus", run_team(_with_team(base, estimation="flood")), {})
+            if observer not in references:  # the target pass changes neither of these
+                flood = run_team(_with_team(base, estimation="flood"))
+                references[observer] = (
+                    _accuracy(run_scenario(base)),
+                    _run_row("team_consensus", flood, {}),
+                )
+            central, flood = references[observer]
             for L in rounds:
-                result = run_team(_with_team(base, estimation="consensus", consensus_rounds=L))
-                extra = {"scenario": name, "rounds": L, "observer_uncertainty": observer}
+                team = {"consensus_rounds": L, "consensus_target_pass": second_pass}
+                result = run_team(_with_team(base, estimation="consensus", **team))
+                extra = {"scenario": name, "rounds": L, "variant": label}
                 row = _run_row("team_consensus", result, extra)
                 for key in ("sq_err_robots", "sq_err_targets", "trace_robots", "trace_targets"):
                     row[key + "_ratio"] = row[key] / central[key]

@@ -120,6 +120,41 @@ def local_state(
     )
 
 
+def target_pass(robot: int, state: InformationState, fused: Belief, z, model) -> InformationState:
+    """The state of the second pass (``team.consensus_target_pass``): the targets' prior
+    pairs of the last round, and the robot's own target readings linearised again at the
+    first pass's fused estimate x_f (and fused robot positions): dOmega = H^T R^-1 H and
+    dq = H^T R^-1 (z - h(x_f) + H x_f), the pair of one Gauss-Newton step of the MAP
+    estimate. The first pass fuses pairs each linearised at its robot's own local posterior,
+    which for range-bearing readings at short range differ enough to bias the fused mean;
+    after the rounds the robots' x_f nearly agree. The robot block is the first pass's (not
+    in this state); the weights start again, so no reading counts more than once."""
+    from safetrack.estimation.ekf import observer_covariances, target_terms
+
+    x = fused.target_mean
+    m, d = x.shape
+    info, grad, _ = target_terms(
+        x[:, :2], fused.robot_mean, z, model, None, observer_covariances(fused.robot_cov, model)
+    )
+    novel = np.zeros((m, d, d))
+    novel[:, :2, :2] = info.sum(axis=1)
+    novel_vector = np.zeros((m, d))
+    novel_vector[:, :2] = grad.sum(axis=1)
+    novel_vector += np.einsum("mij,mj->mi", novel, x)
+    empty = np.zeros((0, 0)), np.zeros(0)
+    return InformationState(
+        *empty,
+        *empty,
+        state.prior_targets,
+        state.prior_targets_vector,
+        novel,
+        novel_vector,
+        {robot: 1.0},
+        (),
+        state.targets,
+    )
+
+
 def _schur(omega, vector, keep, drop, definite: bool = False):
     """The information pair of the marginal over the rows ``keep`` of a joint pair: the
     Schur complement Omega_kk - Omega_kd Omega_dd^+ Omega_dk (and the vector likewise).
@@ -286,7 +321,12 @@ def average(
     targets = targets / targets.sum(axis=0)
     for name in ("prior_targets", "prior_targets_vector"):
         arrays[name] = np.einsum("km,km...->m...", targets, np.stack([t[name] for t, _ in on]))
-    if all(s.robots == own.robots for s in states):
+    if not own.robots:  # the target pass: no robot block
+        arrays["prior_robots"], arrays["prior_robots_vector"] = (
+            own.prior_robots,
+            own.prior_robots_vector,
+        )
+    elif all(s.robots == own.robots for s in states):
         robots = w.copy()
         if priors == "information":
             robots = robots * np.array([np.trace(s.prior_robots) for s in states])

@@ -208,7 +208,7 @@ def _estimate_phase(transport, radio, world, alive, t, rng, counts, scenario, pr
     hops = scenario.team.max_hops or max(len(live) - 1, 1)
     inbox, used = _sub_rounds(transport, radio, world, alive, t, "estimate", counts, hops)
     if scenario.team.estimation == "consensus":  # the packets were the inputs alone
-        rounds = scenario.team.consensus_rounds
+        rounds = scenario.team.consensus_rounds * (2 if scenario.team.consensus_target_pass else 1)
         inbox, fused = _sub_rounds(
             transport, radio, world, alive, t, "consensus", counts, rounds, inbox
         )

@@ -78,6 +78,7 @@ class RobotNode:
         self.state: consensus.InformationState | None = None
         self.degree = 0
         self.screened = None
+        self.first_pass: tuple[Belief, list[Consensus]] | None = None  # the target pass's
         self.step = 0
         self._new_step(0)
         self._configure()
@@ -421,6 +422,12 @@ class RobotNode:
         start = time.perf_counter()
         if round_ > 1:
             self._average()
+        team = self.scenario.team
+        if team.consensus_target_pass and round_ == team.consensus_rounds + 1:
+            self.first_pass = consensus.fused_belief(self.state), self.last_heard
+            self.state = consensus.target_pass(
+                self.robot, self.state, self.first_pass[0], self._measurements(), self.model
+            )
         s = self.state
         self.unsent.append(
             Consensus(
@@ -428,7 +435,7 @@ class RobotNode:
                 step=self.step,
                 round=round_,
                 degree=self.degree,
-                members=list(self.members),
+                members=list(s.robots),  # (none in the target pass)
                 targets=list(self.targets),
                 **{name: getattr(s, name) for name in consensus.InformationState.ARRAYS},
                 weight_robots=sorted(s.weights),
@@ -471,10 +478,17 @@ class RobotNode:
         return self._report(1e3 * (time.perf_counter() - start), screened)
 
     def _fuse(self) -> Report:
-        """Consensus: the last round's average, then the fused belief."""
+        """Consensus: the last round's average, then the fused belief (with the target
+        pass: the first pass's robots, the second's targets)."""
         start = time.perf_counter()
         self._average()
         self.belief = consensus.fused_belief(self.state)
+        heard = self.last_heard
+        if self.first_pass is not None:
+            (robots, heard), self.first_pass = self.first_pass, None
+            self.belief = Belief(
+                robots.robot_mean, robots.robot_cov, self.belief.target_mean, self.belief.target_cov
+            )
         self.state = None
         # Other robots' fixes reach their own filters, not this one: the plan counts them
         # as the scenario's model does; this robot's own as its gate decided.
@@ -482,7 +496,7 @@ class RobotNode:
         self.gps_used[self.position] = self.screened.used[self.position]
         report = self._report(self.estimate_ms + 1e3 * (time.perf_counter() - start), self.screened)
         start = time.perf_counter()
-        self._rehorizon(self.last_heard)
+        self._rehorizon(heard)  # (the first pass's records: they hold the robot block)
         self.estimate_ms = 1e3 * (time.perf_counter() - start)  # counted in the next step
         return report
 
