@@ -762,6 +762,8 @@ def check_team(scenario: Scenario, n: int, fail) -> None:
             f"needs model.estimator decoupled, not {scenario.model.estimator}"
         )
     team, comm = scenario.team, scenario.safety.comm_range
+    if team.consensus_target_pass and team.estimation != "consensus":
+        fail("team.consensus_target_pass: a pass of consensus; needs team.estimation consensus")
     if team.estimation == "consensus" and team.horizon is not None:
         # The robots that link the filter's neighbourhood to the rest of the team lie up
         # to one radio hop beyond it; a robot must hold them (measured: horizon 25 m with

@@ -137,6 +137,11 @@ def test_relay_scenario_survives_a_death_and_loss(tmp_path):
             [],
             "model.observer_uncertainty: a term of the decoupled target update",
         ),
+        (
+            {"team": {"consensus_target_pass": True}},
+            [],
+            "team.consensus_target_pass: a pass of consensus; needs team.estimation consensus",
+        ),
         ({"network": {"loss": 1.0}}, [], "network.loss"),
         ({}, ["--loss", "-0.1"], "--loss: Input should be greater than or equal to 0 (got -0.1)"),
         ({"failures": [{"robot": 4, "step": 3}]}, [], "failures.0.robot: no robot 4"),
