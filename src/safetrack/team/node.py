@@ -485,9 +485,9 @@ class RobotNode:
         self.belief = consensus.fused_belief(self.state)
         heard = self.last_heard
         if self.first_pass is not None:
-            (robots, heard), self.first_pass = self.first_pass, None
+            (first, heard), self.first_pass = self.first_pass, None
             self.belief = Belief(
-                robots.robot_mean, robots.robot_cov, self.belief.target_mean, self.belief.target_cov
+                first.robot_mean, first.robot_cov, self.belief.target_mean, self.belief.target_cov
             )
         self.state = None
         # Other robots' fixes reach their own filters, not this one: the plan counts them
