@@ -30,7 +30,6 @@ original row.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import replace
 
 import numpy as np
 
@@ -323,6 +322,23 @@ def update_robots(
     return x[0].reshape(n, 2), P[0]
 
 
+def measured(z: Measurements) -> tuple[np.ndarray, np.ndarray, Measurements]:
+    """The targets someone measured, the robots that measured any, and the readings of
+    that sub-team of those targets."""
+    seen = np.flatnonzero(z.targets_valid.any(axis=0))
+    observers = np.flatnonzero(z.targets_valid.any(axis=1))
+    pairs = np.ix_(observers, observers)
+    sub = Measurements(
+        z.gps[observers],
+        z.gps_valid[observers],
+        z.robots[pairs],
+        z.robots_valid[pairs],
+        z.targets[np.ix_(observers, seen)],
+        z.targets_valid[np.ix_(observers, seen)],
+    )
+    return seen, observers, sub
+
+
 def update_targets(
     mean: np.ndarray,
     cov: np.ndarray,
@@ -338,13 +354,19 @@ def update_targets(
     covariances added to each reading's noise.
     """
     d = mean.shape[1]
-    seen = np.flatnonzero(z.targets_valid.any(axis=0))
-    if seen.size < mean.shape[0]:  # a target nobody measured keeps its prior, exactly
+    seen, observers, sub = measured(z)
+    if seen.size < mean.shape[0] or observers.size < robot_positions.shape[0]:
+        # A target nobody measured keeps its prior, exactly; a robot that measured no
+        # target adds nothing (a consensus node's own update: one robot, a few targets).
         mean, cov = mean.copy(), cov.copy()
         if seen.size:
-            sub = replace(z, targets=z.targets[:, seen], targets_valid=z.targets_valid[:, seen])
             mean[seen], cov[seen] = update_targets(
-                mean[seen], cov[seen], robot_positions, sub, model, observer_cov
+                mean[seen],
+                cov[seen],
+                robot_positions[observers],
+                sub,
+                model,
+                None if observer_cov is None else observer_cov[observers],
             )
         return mean, cov
 
