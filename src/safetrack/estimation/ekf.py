@@ -322,6 +322,28 @@ def update_robots(
     return x[0].reshape(n, 2), P[0]
 
 
+def target_information(
+    mean: np.ndarray,
+    robot_positions: np.ndarray,
+    z: Measurements,
+    model: SystemModel,
+    targets: np.ndarray | None = None,
+    observer_cov: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every target's readings linearised at its state mean (M, d): information Lambda
+    (M, d, d) and eta = H^T R^-1 r (M, d), summed over the robots (the readings inform
+    positions only: the p block), and the whitened residuals (see :func:`target_terms`)."""
+    info, grad, whitened = target_terms(
+        mean[:, :2], robot_positions, z, model, targets, observer_cov
+    )
+    m, d = mean.shape
+    Lambda = np.zeros((m, d, d))
+    Lambda[:, :2, :2] = info.sum(axis=1)
+    eta = np.zeros((m, d))
+    eta[:, :2] = grad.sum(axis=1)
+    return Lambda, eta, whitened
+
+
 def measured(z: Measurements) -> tuple[np.ndarray, np.ndarray, Measurements]:
     """The targets someone measured, the robots that measured any, and the readings of
     that sub-team of those targets."""
@@ -353,7 +375,6 @@ def update_targets(
     paper's filter), or with ``observer_cov`` (N, 2, 2) as uncertain, their position
     covariances added to each reading's noise.
     """
-    d = mean.shape[1]
     seen, observers, sub = measured(z)
     if seen.size < mean.shape[0] or observers.size < robot_positions.shape[0]:
         # A target nobody measured keeps its prior, exactly; a robot that measured no
@@ -371,13 +392,7 @@ def update_targets(
         return mean, cov
 
     def measure(x, rows):
-        info, grad, whitened = target_terms(x[:, :2], robot_positions, z, model, rows, observer_cov)
-        # The measurements inform positions only: the information sits in the p block.
-        Lambda = np.zeros((rows.size, d, d))
-        Lambda[:, :2, :2] = info.sum(axis=1)
-        eta = np.zeros((rows.size, d))
-        eta[:, :2] = grad.sum(axis=1)
-        return Lambda, eta, whitened
+        return target_information(x, robot_positions, z, model, rows, observer_cov)
 
     def residual(x, rows):
         return target_whitened_residuals(x[:, :2], robot_positions, z, model, rows, observer_cov)

@@ -43,6 +43,7 @@ from functools import lru_cache
 import numpy as np
 
 from safetrack.estimation.belief import Belief
+from safetrack.estimation.ekf import measured, observer_covariances, target_information
 
 
 @dataclass(frozen=True)
@@ -129,21 +130,15 @@ def target_pass(robot: int, state: InformationState, fused: Belief, z, model) ->
     which for range-bearing readings at short range differ enough to bias the fused mean;
     after the rounds the robots' x_f nearly agree. The robot block is the first pass's (not
     in this state); the weights start again, so no reading counts more than once."""
-    from safetrack.estimation.ekf import measured, observer_covariances, target_terms
-
     x = fused.target_mean
-    m, d = x.shape
     seen, observers, sub = measured(z)  # (the others get no information)
     observer_cov = observer_covariances(fused.robot_cov, model)
     if observer_cov is not None:
         observer_cov = observer_cov[observers]
-    info, grad, _ = target_terms(
-        x[seen, :2], fused.robot_mean[observers], sub, model, None, observer_cov
+    novel, novel_vector = np.zeros((*x.shape, x.shape[1])), np.zeros(x.shape)
+    novel[seen], novel_vector[seen], _ = target_information(
+        x[seen], fused.robot_mean[observers], sub, model, None, observer_cov
     )
-    novel = np.zeros((m, d, d))
-    novel[seen, :2, :2] = info.sum(axis=1)
-    novel_vector = np.zeros((m, d))
-    novel_vector[seen, :2] = grad.sum(axis=1)
     novel_vector += np.einsum("mij,mj->mi", novel, x)
     empty = np.zeros((0, 0)), np.zeros(0)
     return InformationState(
