@@ -88,6 +88,47 @@ def test_shared_rows_keep_pairs_apart_whatever_the_others_plan(gamma):
         assert (np.linalg.norm(np.diff(positions + u, axis=0)) >= config.d_min) == apart
 
 
+def test_shared_links_keep_the_team_connected_where_the_plans_agree():
+    """shared with own=k: robot k keeps its share of every planned link. When every
+    robot filters the same estimate and plan, the inputs they apply together keep
+    lambda_2 of the margin-inflated graph at eps (the plan's own guarantee), although
+    each robot moved only its own input."""
+    config = SafetyConfig(margin_sigmas=2.0)
+    shared = SafetyFilter(config, U_MAX, shared=True)
+    joint = SafetyFilter(config, U_MAX)
+    rng = np.random.default_rng(7)
+    moved = 0
+    for _ in range(60):
+        positions, cov, m = random_safe_configuration(rng, config)
+        n = positions.shape[0]
+        u_des = rng.uniform(-2, 2, (n, 2))
+        plan = joint.filter(positions, cov, u_des).u
+        u = np.array([shared.filter(positions, cov, u_des, own=k).u[k] for k in range(n)])
+        assert np.all(np.linalg.norm(u, axis=1) <= U_MAX * (1 + 1e-7))
+        assert algebraic_connectivity(positions + u, config.comm_range, m) >= config.eps - 1e-9
+        moved += not np.allclose(u, plan, atol=1e-6)
+    assert moved > 0  # some plans needed every robot's share, not only the joint row
+
+
+def test_shared_links_hold_where_each_robot_counts_on_the_other_following():
+    """Two robots near the end of their radio range, each sure the other follows it
+    away (its guess translates the pair): joint rows let both leave, and the link breaks;
+    with each robot keeping its share of the link it holds."""
+    config = SafetyConfig(margin_sigmas=2.0)
+    positions, cov = np.array([[0.0, 0.0], [9.0, 0.0]]), 1e-4 * np.eye(4)
+    guesses = [np.array([[-1.0, 0.0], [-1.0, 0.0]]), np.array([[1.0, 0.0], [1.0, 0.0]])]
+    m = margins(cov, config.margin_sigmas, config.margin_cap)
+    for safety, connected in (
+        (SafetyFilter(config, U_MAX), False),
+        (SafetyFilter(config, U_MAX, shared=True), True),
+    ):
+        u = np.array([safety.filter(positions, cov, g, own=k).u[k] for k, g in enumerate(guesses)])
+        lambda2 = algebraic_connectivity(positions + u, config.comm_range, m)
+        assert (lambda2 >= config.eps) == connected
+        if connected:  # each still moves its own way, as far as the link allows
+            assert u[0, 0] < -0.1 and u[1, 0] > 0.1
+
+
 def test_a_safe_desired_input_passes_unchanged():
     safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), U_MAX)
     positions = np.array([[0.0, 0.0], [5.0, 0.0], [2.5, 4.0]])

@@ -47,6 +47,9 @@ from safetrack.safety.connectivity import (
     algebraic_connectivity,
     closest_pair_between_components,
     connectivity,
+    laplacian_lambda2,
+    pairwise_distances,
+    weights,
 )
 
 # Penalty per unit of slack on a unit-gradient row: far above any multiplier these
@@ -60,6 +63,8 @@ ACTIVE_TOLERANCE = 1e-6
 BACKTRACKS = 10
 # When reconnecting two components, aim the closest pair at this fraction of r_c.
 RECONNECT_FRACTION = 0.8
+# Bisection steps for the stretch a shared filter's links may take (2 u_max / 2^12).
+STRETCH_BISECTIONS = 12
 
 
 class QPStatus(enum.Enum):
@@ -125,7 +130,7 @@ def _rows(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 class SafetyFilter:
-    """The CBF-QP of reference 2.7 for a team with speed limit ``u_max`` (m per step).
+    r"""The CBF-QP of reference 2.7 for a team with speed limit ``u_max`` (m per step).
 
     ``shared``: the filter of one robot among others that each filter on their own
     beliefs (team mode under consensus, reference 7.4): every collision row is split into
@@ -136,6 +141,20 @@ class SafetyFilter:
     robot's own filter chose, as long as it kept its share (on estimates that agree), where
     the joint row lets this robot's plan count on the other robot moving away.
     u = 0 keeps every share of a safe pair (h >= 0), and so does any scaling of u.
+
+    Connectivity is shared the same way, link by link, once the joint row has planned
+    :math:`\hat p + u` (``filter(..., own=i)``): a robot that counted on its neighbours
+    following its plan could leave them, and it did when their filters covered other
+    robots than its own (measured: paper-n4m5 under consensus fell apart). Let
+    :math:`D_{ij}` be the planned length of link ij plus the largest stretch s in
+    [0, 2 u_max] at which the planned graph, every link s longer, keeps lambda_2 at or above
+    what the plan must keep. Robot i then moves so that
+    :math:`|\hat p_i - \hat p_j + 2 u_i| \le D_{ij}` for each of its links (a cone row in
+    u_i, with slack). As :math:`d' = \tfrac12 (d + 2 u_i) + \tfrac12 (d - 2 u_j)`, the link is
+    at most the mean of the two robots' D long whatever each does within its own rows:
+    where their plans agree every link keeps its budget, the weights are at least the
+    budget graph's and lambda_2 (monotone in the weights) at least what was required. At
+    s = 2 u_max no row can bind (|u_i + u_j| <= 2 u_max), and robot i keeps its plan.
     """
 
     def __init__(self, config: SafetyConfig, u_max: float, shared: bool = False):
@@ -150,9 +169,16 @@ class SafetyFilter:
         self.settings.tol_feas = 1e-10
 
     def filter(
-        self, positions: np.ndarray, robot_cov: np.ndarray, u_des: np.ndarray
+        self,
+        positions: np.ndarray,
+        robot_cov: np.ndarray,
+        u_des: np.ndarray,
+        own: int | None = None,
     ) -> SafetyResult:
-        """Filter u_des (N, 2) at estimated positions (N, 2) with covariance (2N, 2N)."""
+        """Filter u_des (N, 2) at estimated positions (N, 2) with covariance (2N, 2N).
+        ``own``: with ``shared``, the robot whose input this filter decides: its row of u
+        keeps its share of every planned link (see the class); the other rows are the
+        plan this robot made for its neighbours."""
         start = time.perf_counter()
         if not self.config.enabled:
             return SafetyResult(
@@ -179,6 +205,18 @@ class SafetyFilter:
             required = min(cfg.eps, lambda2_now)
             scale, lambda2_planned = self._backtrack(positions, u, graph_margins, required)
             u = scale * u
+            if self.shared and own is not None and status is not QPStatus.FALLBACK:
+                u, kept, links_active, links_slack = self._keep_links(
+                    positions, u, own, graph_margins, required, collide
+                )
+                if links_active or not kept:  # its input moved: the plan with it
+                    lambda2_planned = algebraic_connectivity(
+                        positions + u, cfg.comm_range, graph_margins
+                    )
+                active += links_active
+                slack_max = max(slack_max, links_slack)
+                if not kept and status is QPStatus.SOLVED:
+                    status = QPStatus.RELAXED
         elif mode is ConnectivityMode.RECONNECT:
             lambda2_planned = algebraic_connectivity(positions + u, cfg.comm_range)
         return SafetyResult(
@@ -246,7 +284,10 @@ class SafetyFilter:
         return a.reshape(len(a), 2 * n), c, np.array(names, dtype=str).reshape(len(a))
 
     # -- QP -------------------------------------------------------------------------------
-    def _solve(self, u_des, a, c, names):
+    def _solve(self, u_des, a, c, names, norm_rows=None):
+        """min |u - u_des|^2 / 2 + rho sum(s) over the rows a . u + s >= c, the speed cones
+        and ``norm_rows`` = (G (K, 2, 2N), e (K, 2), r (K,), names (K,)), each
+        |e_k + G_k u| <= r_k + s_k; every slack s >= 0."""
         n2 = u_des.size
         norms = np.linalg.norm(a, axis=1)
         posed = norms > 1e-12
@@ -254,28 +295,44 @@ class SafetyFilter:
         infeasible = bool(np.any(~posed & (c > 0)))
         G, h, names = a[posed] / norms[posed, None], c[posed] / norms[posed], names[posed]
         r = len(h)
+        if norm_rows is None:
+            norm_rows = (np.zeros((0, 2, n2)), np.zeros((0, 2)), np.zeros(0), names[:0])
+        cone_G, cone_e, cone_r, cone_names = norm_rows
+        # Rows scaled to a unit gain, so that one slack penalty fits them all.
+        gain = np.sqrt(np.einsum("kij,kij->k", cone_G, cone_G) / 2)  # 2 I -> 2
+        cone_G, cone_e = cone_G / gain[:, None, None], cone_e / gain[:, None]
+        cone_r = cone_r / gain
+        k = len(cone_r)
+        slacks = r + k
         n_robots = n2 // 2
-        # Variables x = (u, s). Rows, each "b - A x in cone":
+        # Variables x = (u, s_rows, s_norm). Rows, each "b - A x in cone":
         #   a . u + s >= c  ->  -a . u - s <= -c   (nonnegative cone)
         #   s >= 0                                  (nonnegative cone)
+        #   (r_k + s_k, e_k + G_k u)                (second-order cone, one per norm row)
         #   (u_max, u_i)                            (second-order cone, one per robot)
-        A = np.zeros((2 * r + 3 * n_robots, n2 + r))
+        A = np.zeros((r + slacks + 3 * k + 3 * n_robots, n2 + slacks))
         A[:r, :n2] = -G
-        A[:r, n2:] = -np.eye(r)
-        A[r : 2 * r, n2:] = -np.eye(r)
-        soc = 2 * r + 3 * np.arange(n_robots)
-        A[soc + 1, 2 * np.arange(n_robots)] = -1.0
-        A[soc + 2, 2 * np.arange(n_robots) + 1] = -1.0
+        A[:r, n2 : n2 + r] = -np.eye(r)
+        A[r : r + slacks, n2:] = -np.eye(slacks)
         b = np.zeros(A.shape[0])
         b[:r] = -h
+        norm = r + slacks + 3 * np.arange(k)
+        A[norm, n2 + r + np.arange(k)] = -1.0
+        b[norm] = cone_r
+        for axis in (1, 2):
+            A[norm + axis, :n2] = -cone_G[:, axis - 1]
+            b[norm + axis] = cone_e[:, axis - 1]
+        soc = r + slacks + 3 * k + 3 * np.arange(n_robots)
+        A[soc + 1, 2 * np.arange(n_robots)] = -1.0
+        A[soc + 2, 2 * np.arange(n_robots) + 1] = -1.0
         b[soc] = self.u_max
-        cones = [clarabel.NonnegativeConeT(2 * r)] if r else []
-        cones += [clarabel.SecondOrderConeT(3)] * n_robots
+        cones = [clarabel.NonnegativeConeT(r + slacks)] if slacks else []
+        cones += [clarabel.SecondOrderConeT(3)] * (k + n_robots)
         P = sparse.csc_array(
-            (np.ones(n2), np.arange(n2), np.r_[np.arange(n2 + 1), np.full(r, n2)]),
-            shape=(n2 + r, n2 + r),
+            (np.ones(n2), np.arange(n2), np.r_[np.arange(n2 + 1), np.full(slacks, n2)]),
+            shape=(n2 + slacks, n2 + slacks),
         )
-        q = np.concatenate([-u_des.ravel(), np.full(r, SLACK_PENALTY)])
+        q = np.concatenate([-u_des.ravel(), np.full(slacks, SLACK_PENALTY)])
         A = dense_to_csc(A)
         try:
             solver = clarabel.DefaultSolver(P, q, A, b, cones, self.settings)
@@ -286,18 +343,63 @@ class SafetyFilter:
             )
             x = np.asarray(solution.x)
         except Exception:  # noqa: BLE001 - any solver failure becomes the zero-input fallback
-            ok, x = False, np.full(n2 + r, np.nan)
+            ok, x = False, np.full(n2 + slacks, np.nan)
         if not ok or not np.all(np.isfinite(x)):
             return np.zeros_like(u_des), QPStatus.FALLBACK, float("nan"), ()
         u = x[:n2].reshape(u_des.shape)
         s = x[n2:]
-        slack_max = float(s.max()) if r else 0.0
-        residual = G @ x[:n2] + s - h
+        slack_max = float(s.max()) if slacks else 0.0
+        residual = G @ x[:n2] + s[:r] - h
         active = tuple(names[residual < ACTIVE_TOLERANCE])
+        if k:
+            lengths = np.linalg.norm(cone_e + cone_G @ x[:n2], axis=1)
+            active += tuple(cone_names[lengths > cone_r + s[r:] - ACTIVE_TOLERANCE])
         speed = np.linalg.norm(u, axis=1) > self.u_max - ACTIVE_TOLERANCE
         active += tuple(f"speed({i})" for i in np.flatnonzero(speed))
         relaxed = slack_max > SLACK_TOLERANCE or infeasible
         return u, QPStatus.RELAXED if relaxed else QPStatus.SOLVED, slack_max, active
+
+    def _keep_links(self, positions, u, own, graph_margins, required, collide):
+        """Robot ``own``'s input, moved so that it keeps its share of every link of the
+        planned graph (see the class): (u, whether every row held, active rows, slack)."""
+        comm_range, n = self.config.comm_range, positions.shape[0]
+        planned = pairwise_distances(positions + u)
+        m = np.broadcast_to(graph_margins, planned.shape)
+
+        def holds(stretch: float) -> bool:
+            return laplacian_lambda2(weights(planned + m + stretch, comm_range)) >= required
+
+        top = 2.0 * self.u_max
+        if holds(top):  # |d + 2 u_i| <= |d + u_i - u_j| + |u_i + u_j|: no row binds
+            return u, True, (), 0.0
+        low, high = 0.0, top  # holds(0): the plan keeps what is required
+        for _ in range(STRETCH_BISECTIONS):
+            middle = 0.5 * (low + high)
+            low, high = (middle, high) if holds(middle) else (low, middle)
+        others = np.delete(np.arange(n), own)
+        budget = planned[own, others] + low
+        linked = budget + m[own, others] < comm_range  # the links the budget graph has
+        others, budget = others[linked], budget[linked]
+        k = len(others)
+        gains = np.zeros((k, 2, 2))
+        gains[:, [0, 1], [0, 1]] = 2.0
+        norm_rows = (
+            gains,
+            positions[own] - positions[others],
+            budget,
+            np.array([f"link({own},{j})[{own}]" for j in others], dtype=str),
+        )
+        # The collision shares this robot holds: the rows with a gradient on its input only.
+        a, c, names = collide
+        a = a.reshape(len(c), n, 2)
+        mine = np.abs(a[:, own]).sum(axis=1) > 0
+        u_own, status, slack, active = self._solve(
+            u[own : own + 1], a[mine, own], c[mine], names[mine], norm_rows
+        )
+        u = u.copy()
+        u[own] = u_own[0]
+        links = tuple(name for name in active if name.startswith("link("))
+        return u, status is QPStatus.SOLVED, links, 0.0 if np.isnan(slack) else slack
 
     def _backtrack(self, positions, u, graph_margins, required):
         comm_range = self.config.comm_range

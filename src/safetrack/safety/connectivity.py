@@ -42,16 +42,29 @@ def min_distance(positions: np.ndarray) -> float:
     return float(d[np.triu_indices(n, 1)].min())
 
 
-def adjacency(
-    positions: np.ndarray, comm_range: float, margins: np.ndarray | float = 0.0
-) -> np.ndarray:
-    """Weighted adjacency A (N, N) at distances d_ij + margins_ij."""
-    d = pairwise_distances(positions) + margins
+def weights(distances: np.ndarray, comm_range: float) -> np.ndarray:
+    """The adjacency (N, N) of a graph whose links have the given lengths (N, N); zero
+    diagonal. Nonincreasing in every length."""
+    d = distances
     sigma = comm_range**4 / np.log(2.0)
     inside = np.minimum(d, comm_range)  # keeps exp finite where the weight is 0 anyway
     a = np.where(d <= comm_range, np.expm1((comm_range**2 - inside**2) ** 2 / sigma), 0.0)
     np.fill_diagonal(a, 0.0)
     return a
+
+
+def adjacency(
+    positions: np.ndarray, comm_range: float, margins: np.ndarray | float = 0.0
+) -> np.ndarray:
+    """Weighted adjacency A (N, N) at distances d_ij + margins_ij."""
+    return weights(pairwise_distances(positions) + margins, comm_range)
+
+
+def laplacian_lambda2(A: np.ndarray) -> float:
+    """lambda_2 of the Laplacian D - A of a weighted adjacency (N, N); 0 for one robot."""
+    if A.shape[0] < 2:
+        return 0.0
+    return float(np.linalg.eigvalsh(np.diag(A.sum(axis=1)) - A)[1])
 
 
 @dataclass(frozen=True)
@@ -95,11 +108,7 @@ def algebraic_connectivity(
     positions: np.ndarray, comm_range: float, margins: np.ndarray | float = 0.0
 ) -> float:
     """lambda_2 alone (N, 2) -> float; 0 for a single robot."""
-    n = positions.shape[0]
-    if n < 2:
-        return 0.0
-    A = adjacency(positions, comm_range, margins)
-    return float(np.linalg.eigvalsh(np.diag(A.sum(axis=1)) - A)[1])
+    return laplacian_lambda2(adjacency(positions, comm_range, margins))
 
 
 def closest_pair_between_components(

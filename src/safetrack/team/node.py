@@ -336,12 +336,13 @@ class RobotNode:
         local = self._neighbourhood()
         rows = np.stack([2 * local, 2 * local + 1], axis=1).ravel()
         b = self.belief
+        own = int(np.flatnonzero(local == self.position)[0])
         safe = self.safety.filter(
-            b.robot_mean[local], b.robot_cov[np.ix_(rows, rows)], self.u_des[local]
+            b.robot_mean[local], b.robot_cov[np.ix_(rows, rows)], self.u_des[local], own=own
         )
         self.u_team = self.u_des.copy()  # its guess of what the others apply
         self.u_team[local] = safe.u
-        self.u_applied = safe.u[int(np.flatnonzero(local == self.position)[0])].copy()
+        self.u_applied = safe.u[own].copy()
         return Action(
             origin=self.robot,
             step=self.step,
