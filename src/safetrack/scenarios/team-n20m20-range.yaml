@@ -25,6 +25,10 @@ model:
   range_bearing: {range_std0: 0.3, range_alpha: 0.01, bearing_std0: 0.05, bearing_alpha: 0.0}
   softening: 0.5
   sensing_range: 12.0
+  # The target update counts the observer's own position error (reference 2.3): the
+  # paper's update leaves it out and is overconfident here even centralized (target NEES
+  # 3.4 against 1.4 with it, errors no larger).
+  observer_uncertainty: true
 planner:
   kind: greedy
   candidates: {headings: 8, include_zero: true}
