@@ -112,7 +112,16 @@ def consensus_record() -> Consensus:
         "novel_targets_vector": rng.standard_normal((3, 2)),
     }
     return Consensus(
-        1, 7, 2, 3, [0, 1], [0, 2, 5], **arrays, weight_robots=[0, 1], weights=[0.5, 0.25]
+        1,
+        7,
+        2,
+        3,
+        [0, 1],
+        [0, 2, 5],
+        **arrays,
+        weight_robots=[0, 1],
+        weights=[0.5, 0.25],
+        observed=[[0, 5], []],
     )
 
 

@@ -2,6 +2,8 @@
 colour order, consensus on information (no reading counted twice, consistent beliefs),
 and the built-in team-n20m20-range run end to end."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from problems import RANGE_LIMITED, random_problem, spread
@@ -254,6 +256,53 @@ def test_consensus_run_on_team_n20m20_range_is_consistent_safe_and_local():
     # Each robot's own fix reached its own filter (no outage here): recorded as used,
     # though no other robot's filter sees it.
     assert result.gps_used.all() and all(m["gps_fixes"] == 20 for m in result.metrics)
+
+
+def test_each_target_counts_its_observers_readings_at_most_once():
+    """A chain 0 - 1 - 2 - 3 - 4 where only robots 3 and 4 measured target 0 and no robot
+    target 1: after L rounds robot 0's fused information on target 0 is its prior plus
+    omega_0 sum_j w_0j dOmega_j with omega_0 = 1 / max(w_03, w_04), so each reading counts
+    at most once and the heavier observer's exactly once, and more than the team's
+    omega (1 / w_00, robot 0 weighs itself most) would have counted them; target 1 keeps
+    its prior."""
+    rng = np.random.default_rng(4)
+    n = 5
+    states = []
+    for r in range(n):
+        state = random_state(rng, r)
+        novel = state.novel_targets.copy()
+        novel_vector = state.novel_targets_vector.copy()
+        seen = (0,) if r >= 3 else ()
+        novel[[t for t in range(2) if t not in seen]] = 0.0
+        novel_vector[[t for t in range(2) if t not in seen]] = 0.0
+        states.append(
+            dataclasses.replace(
+                state, novel_targets=novel, novel_targets_vector=novel_vector, observed={r: seen}
+            )
+        )
+    novel_0 = {r: states[r].novel_targets[0] for r in range(n)}
+    neighbours = {i: [j for j in (i - 1, i + 1) if 0 <= j < n] for i in range(n)}
+    degrees = [len(neighbours[i]) for i in range(n)]
+    for _ in range(4):
+        states = [
+            consensus.average(
+                states[i], [(states[j], degrees[j]) for j in neighbours[i]], degrees[i]
+            )
+            for i in range(n)
+        ]
+    state = states[0]
+    w = state.weights
+    omegas = consensus.target_omegas(state)
+    assert omegas[0] == pytest.approx(1 / max(w[3], w[4]))
+    assert omegas[0] > 1 / max(w.values())  # the team's omega
+    assert omegas[1] == pytest.approx(1 / max(w.values()))
+    belief = consensus.fused_belief(state)
+    counted = state.prior_targets[0] + omegas[0] * sum(w[r] * novel_0[r] for r in (3, 4))
+    np.testing.assert_allclose(np.linalg.inv(belief.target_cov[0]), counted, rtol=1e-10)
+    assert max(omegas[0] * w[r] for r in (3, 4)) == pytest.approx(1.0)
+    np.testing.assert_allclose(
+        np.linalg.inv(belief.target_cov[1]), state.prior_targets[1], rtol=1e-10
+    )
 
 
 def test_a_marginal_in_information_form_is_the_schur_complement():

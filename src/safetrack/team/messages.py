@@ -21,7 +21,9 @@ Between the robots (carried by the radio, counted in network.csv):
   (``team.estimation: consensus``, :mod:`safetrack.team.consensus`): ``members`` (the
   robots of its robot block, in state order), ``degree`` (robots it heard in its last
   round), the prior and novel pairs of the robot block and of every target, and the
-  weight of each robot's novel information (``weight_robots``, ``weights``). Matrices
+  weight of each robot's novel information (``weight_robots``, ``weights``) and the
+  targets that robot's readings measured (``observed``, ids; a target's novel pair is
+  counted with the largest weight among them, see :func:`consensus.target_omegas`). Matrices
   and vectors are arrays (below).
 
 An array is a map ``{"dtype": "<f8", "shape": [...], "data": <bytes>}``: little-endian
@@ -67,7 +69,7 @@ from safetrack.errors import SafetrackError
 
 # 2: Report carries the GPS screen (reference 8); 3: Consensus, Turn, arrays (7.4);
 # 4: sparse symmetric arrays
-VERSION = 4
+VERSION = 5
 
 
 class MessageError(SafetrackError):
@@ -122,6 +124,7 @@ class Consensus:
     novel_targets_vector: np.ndarray
     weight_robots: list[int]
     weights: list[float]
+    observed: list[list[int]]  # per weight_robots entry: the target ids its readings saw
 
 
 # -- world <-> node ----------------------------------------------------------------------

@@ -410,8 +410,15 @@ class RobotNode:
         informed = [self.position] + [
             self.members.index(j) for j in own.robot_ids if j in self.members
         ]
+        seen = np.flatnonzero(z.targets_valid[self.position])
         self.state = consensus.local_state(
-            self.robot, predicted, posterior, self.members, self.targets, informed
+            self.robot,
+            predicted,
+            posterior,
+            self.members,
+            self.targets,
+            informed,
+            [self.targets[k] for k in seen],
         )
         self.estimate_ms = 1e3 * (time.perf_counter() - start)
 
@@ -441,6 +448,7 @@ class RobotNode:
                 **{name: getattr(s, name) for name in consensus.InformationState.ARRAYS},
                 weight_robots=sorted(s.weights),
                 weights=[s.weights[r] for r in sorted(s.weights)],
+                observed=[list(s.observed.get(r, ())) for r in sorted(s.weights)],
             )
         )
         self.estimate_ms += 1e3 * (time.perf_counter() - start)
@@ -453,6 +461,9 @@ class RobotNode:
                     weights=dict(zip(r.weight_robots, r.weights, strict=True)),
                     robots=tuple(r.members),
                     targets=tuple(r.targets),
+                    observed={
+                        o: tuple(ids) for o, ids in zip(r.weight_robots, r.observed, strict=True)
+                    },
                 ),
                 r.degree,
             )
