@@ -212,21 +212,28 @@ def test_one_round_on_a_complete_graph_counts_every_reading_once(priors):
     np.testing.assert_allclose(np.linalg.inv(belief.target_cov), targets, rtol=1e-10)
 
 
-def test_rounds_on_a_chain_never_count_a_reading_twice():
-    """A chain 0 - 1 - 2 - 3 - 4, L rounds: omega times each robot's weight is at most 1
-    everywhere (exactly 1 for the most weighted), and alone a robot keeps its own update."""
-    rng = np.random.default_rng(2)
-    n = 5
-    states = [random_state(rng, r) for r in range(n)]
+def chain_rounds(states: list, rounds: int) -> list:
+    """``rounds`` consensus rounds on the chain 0 - 1 - ... - (n - 1)."""
+    n = len(states)
     neighbours = {i: [j for j in (i - 1, i + 1) if 0 <= j < n] for i in range(n)}
     degrees = [len(neighbours[i]) for i in range(n)]
-    for _ in range(4):
+    for _ in range(rounds):
         states = [
             consensus.average(
                 states[i], [(states[j], degrees[j]) for j in neighbours[i]], degrees[i]
             )
             for i in range(n)
         ]
+    return states
+
+
+def test_rounds_on_a_chain_never_count_a_reading_twice():
+    """A chain 0 - 1 - 2 - 3 - 4, L rounds: omega times each robot's weight is at most 1
+    everywhere (exactly 1 for the most weighted), and alone a robot keeps its own update."""
+    rng = np.random.default_rng(2)
+    n = 5
+    states = [random_state(rng, r) for r in range(n)]
+    states = chain_rounds(states, 4)
     for state in states:
         omega = 1 / max(state.weights.values())
         assert max(omega * w for w in state.weights.values()) == pytest.approx(1.0)
@@ -281,15 +288,7 @@ def test_each_target_counts_its_observers_readings_at_most_once():
             )
         )
     novel_0 = {r: states[r].novel_targets[0] for r in range(n)}
-    neighbours = {i: [j for j in (i - 1, i + 1) if 0 <= j < n] for i in range(n)}
-    degrees = [len(neighbours[i]) for i in range(n)]
-    for _ in range(4):
-        states = [
-            consensus.average(
-                states[i], [(states[j], degrees[j]) for j in neighbours[i]], degrees[i]
-            )
-            for i in range(n)
-        ]
+    states = chain_rounds(states, 4)
     state = states[0]
     w = state.weights
     omegas = consensus.target_omegas(state)
