@@ -265,6 +265,16 @@ def test_consensus_run_on_team_n20m20_range_is_consistent_safe_and_local():
     assert result.gps_used.all() and all(m["gps_fixes"] == 20 for m in result.metrics)
 
 
+def test_consensus_at_ten_rounds_keeps_the_team_connected_while_robots_recover():
+    """team-n20m20-range at L = 10, first 5 steps: at step 4 a robot recovers on its
+    nominal graph (its pessimistic one is disconnected) while its neighbours plan on their
+    pessimistic ones; the links its own budget keeps stay within r_c minus their margin,
+    and the true team stays connected (without that cap both its links broke)."""
+    result = run_team(n20(5, consensus_rounds=10))
+    assert min(m["lambda2_true"] for m in result.metrics[1:]) > 1e-9
+    assert any(m["qp_mode"] == "nominal" for m in result.metrics[1:])
+
+
 def test_each_target_counts_its_observers_readings_at_most_once():
     """A chain 0 - 1 - 2 - 3 - 4 where only robots 3 and 4 measured target 0 and no robot
     target 1: after L rounds robot 0's fused information on target 0 is its prior plus

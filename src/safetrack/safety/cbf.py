@@ -207,7 +207,7 @@ class SafetyFilter:
             u = scale * u
             if self.shared and own is not None and status is not QPStatus.FALLBACK:
                 u, kept, links_active, links_slack = self._keep_links(
-                    positions, u, own, graph_margins, required, collide
+                    positions, u, own, m, graph_margins, required, collide
                 )
                 if links_active or not kept:  # its input moved: the plan with it
                     lambda2_planned = algebraic_connectivity(
@@ -359,15 +359,17 @@ class SafetyFilter:
         relaxed = slack_max > SLACK_TOLERANCE or infeasible
         return u, QPStatus.RELAXED if relaxed else QPStatus.SOLVED, slack_max, active
 
-    def _keep_links(self, positions, u, own, graph_margins, required, collide):
+    def _keep_links(self, positions, u, own, m, graph_margins, required, collide):
         """Robot ``own``'s input, moved so that it keeps its share of every link of the
-        planned graph (see the class): (u, whether every row held, active rows, slack)."""
+        planned graph (see the class): (u, whether every row held, active rows, slack).
+        ``m``: the margins; ``graph_margins`` those of the graph the plan kept (zero when
+        recovering on the nominal graph)."""
         comm_range, n = self.config.comm_range, positions.shape[0]
         planned = pairwise_distances(positions + u)
-        m = np.broadcast_to(graph_margins, planned.shape)
+        inflated = np.broadcast_to(graph_margins, planned.shape)
 
         def holds(stretch: float) -> bool:
-            return laplacian_lambda2(weights(planned + m + stretch, comm_range)) >= required
+            return laplacian_lambda2(weights(planned + inflated + stretch, comm_range)) >= required
 
         top = 2.0 * self.u_max
         if holds(top):  # |d + 2 u_i| <= |d + u_i - u_j| + |u_i + u_j|: no row binds
@@ -378,8 +380,15 @@ class SafetyFilter:
             low, high = (middle, high) if holds(middle) else (low, middle)
         others = np.delete(np.arange(n), own)
         budget = planned[own, others] + low
-        linked = budget + m[own, others] < comm_range  # the links the budget graph has
+        linked = budget + inflated[own, others] < comm_range  # the budget graph's links
         others, budget = others[linked], budget[linked]
+        # A link the budget keeps stays within r_c - m (the margin of its estimate), or no
+        # longer than now where it is longer already: on the nominal graph (margins 0) the
+        # budget would otherwise take it to r_c, and the estimate's error past it
+        # (measured: team-n20m20-range, L = 10, a robot recovering on the nominal graph
+        # and its neighbours on the pessimistic one broke both its links in one step).
+        now = np.linalg.norm(positions[own] - positions[others], axis=1)
+        budget = np.minimum(budget, np.maximum(comm_range - m[own, others], now))
         k = len(others)
         gains = np.zeros((k, 2, 2))
         gains[:, [0, 1], [0, 1]] = 2.0
