@@ -110,6 +110,8 @@ def consensus_record() -> Consensus:
         "prior_targets_vector": rng.standard_normal((3, 2)),
         "novel_targets": sym(rng.standard_normal((3, 2, 2))),
         "novel_targets_vector": rng.standard_normal((3, 2)),
+        "novel_fixes": np.stack([np.eye(2), np.zeros((2, 2))]),
+        "novel_fixes_vector": np.array([[1.5, -2.0], [0.0, 0.0]]),
     }
     return Consensus(
         1,

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from problems import RANGE_LIMITED, random_problem, spread
+from problems import RANGE_LIMITED, random_problem, random_spd, spread
 
 from safetrack.config import Scenario, WeightsConfig, load_scenario
 from safetrack.estimation import planning_model
@@ -169,6 +169,8 @@ def random_state(rng, robot, n=3, m=2):
         rng.standard_normal((m, 2)),
         np.stack([psd(2) for _ in range(m)]),
         rng.standard_normal((m, 2)),
+        np.zeros((n, 2, 2)),  # no GPS fix kept apart
+        np.zeros((n, 2)),
         {robot: 1.0},
         tuple(range(n)),
         tuple(range(m)),
@@ -273,6 +275,61 @@ def test_consensus_at_ten_rounds_keeps_the_team_connected_while_robots_recover()
     result = run_team(n20(5, consensus_rounds=10))
     assert min(m["lambda2_true"] for m in result.metrics[1:]) > 1e-9
     assert any(m["qp_mode"] == "nominal" for m in result.metrics[1:])
+
+
+def test_every_gps_fix_within_reach_counts_exactly_once():
+    """The fixes are kept apart from the robot block's novel pair: on a chain of five with
+    the same prior and only GPS fixes, four rounds give robot 0 the prior plus every
+    robot's fix exactly once (the centralized update), where the shared omega = 1 /
+    max_j w_0j counts the far ones at a fraction; local_state splits a robot's novel pair
+    exactly into its fix and the rest."""
+    rng = np.random.default_rng(5)
+    n = 5
+    prior = random_state(rng, 0, n=n)
+    fixes = [np.eye(2) / rng.uniform(0.5, 2.0) for _ in range(n)]
+    vectors = [rng.standard_normal(2) for _ in range(n)]
+    states = []
+    for r in range(n):
+        novel_fixes, novel_fixes_vector = np.zeros((n, 2, 2)), np.zeros((n, 2))
+        novel_fixes[r], novel_fixes_vector[r] = fixes[r], vectors[r]
+        states.append(
+            dataclasses.replace(
+                prior,
+                novel_robots=np.zeros((2 * n, 2 * n)),
+                novel_robots_vector=np.zeros(2 * n),
+                novel_fixes=novel_fixes,
+                novel_fixes_vector=novel_fixes_vector,
+                weights={r: 1.0},
+            )
+        )
+    state = chain_rounds(states, 4)[0]
+    w = state.weights
+    assert w[4] / max(w.values()) < 0.5  # what the shared omega would count of fix 4
+    fused = consensus.fused_belief(state)
+    information = prior.prior_robots.copy()
+    vector = prior.prior_robots_vector.copy()
+    for r in range(n):
+        information[2 * r : 2 * r + 2, 2 * r : 2 * r + 2] += fixes[r]
+        vector[2 * r : 2 * r + 2] += vectors[r]
+    np.testing.assert_allclose(np.linalg.inv(fused.robot_cov), information, rtol=1e-10)
+    np.testing.assert_allclose(fused.robot_mean.ravel(), np.linalg.solve(information, vector))
+    # local_state: the novel pair minus the fix, and the fix in its own row
+    cov = random_spd(rng, 2 * n, 1.0)
+    predicted = Belief(rng.standard_normal((n, 2)), cov, np.zeros((1, 2)), np.eye(2)[None])
+    updated = np.linalg.inv(np.linalg.inv(cov) + np.kron(np.eye(n), np.eye(2)))
+    posterior = Belief(rng.standard_normal((n, 2)), updated, np.zeros((1, 2)), np.eye(2)[None])
+    whole = consensus.local_state(2, predicted, posterior, tuple(range(n)), (0,))
+    fix = (0.5 * np.eye(2), np.array([0.3, -0.1]))
+    split = consensus.local_state(2, predicted, posterior, tuple(range(n)), (0,), fix=fix)
+    rows = slice(4, 6)
+    np.testing.assert_array_equal(split.novel_fixes[2], fix[0])
+    assert not np.delete(split.novel_fixes, 2, axis=0).any()
+    np.testing.assert_allclose(
+        split.novel_robots[rows, rows] + fix[0], whole.novel_robots[rows, rows]
+    )
+    np.testing.assert_allclose(
+        split.novel_robots_vector[rows] + fix[1], whole.novel_robots_vector[rows]
+    )
 
 
 def test_each_target_counts_its_observers_readings_at_most_once():

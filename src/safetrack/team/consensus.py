@@ -36,6 +36,12 @@ robot measured): with a sensing range a robot mostly weighs itself most, and the
 only its neighbours saw would otherwise be counted at a fraction of once (measured on
 team-n20m20-range at L = 3: target traces 7.1x -> 3.9x the centralized filter's).
 
+A robot's own GPS fix informs only its own position, linearly: its pair (I / sigma^2,
+z / sigma^2) is kept apart from the rest of its novel pair (``novel_fixes``, one 2 x 2
+block per robot). Row k of the averaged fixes is then w_ik times robot k's fix alone, and
+dividing it by w_ik (carried in the weights) counts every fix of a robot within L hops
+exactly once, where the shared omega would count it w_ik / max_j w_ij times.
+
 With ``team.horizon`` robots hold different bodies; a neighbour's pairs are then taken
 on the bodies both hold (Schur complements, :func:`_marginal`), see :func:`average`.
 """
@@ -67,6 +73,8 @@ class InformationState:
     prior_targets_vector: np.ndarray
     novel_targets: np.ndarray
     novel_targets_vector: np.ndarray
+    novel_fixes: np.ndarray  # (R, 2, 2): row k, w_ik times robot k's own GPS fix's pair
+    novel_fixes_vector: np.ndarray  # (R, 2)
     weights: dict[int, float]
     robots: tuple[int, ...] = ()  # the robots of the robot block, in state order
     targets: tuple[int, ...] = ()  # the targets, in state order
@@ -81,6 +89,8 @@ class InformationState:
         "prior_targets_vector",
         "novel_targets",
         "novel_targets_vector",
+        "novel_fixes",
+        "novel_fixes_vector",
     )
 
 
@@ -99,6 +109,7 @@ def local_state(
     targets=(),
     informed=None,
     observed=(),
+    fix=None,
 ) -> InformationState:
     """The state a robot starts its rounds with: the predicted belief's information and
     what its own update added to it (over the robots and targets its belief holds).
@@ -108,7 +119,9 @@ def local_state(
     zero elsewhere; the difference of two inverses is that plus rounding noise
     everywhere, which is set to the zero it is (so the pair stays sparse, on the wire
     too). ``observed``: the ids of the targets its readings measured (its novel target
-    pairs are exactly zero on the others)."""
+    pairs are exactly zero on the others). ``fix``: the (information (2, 2), vector (2,))
+    of the robot's own GPS fix that its update used, or None: kept apart from the rest of
+    its novel pair (see :func:`fused_belief`)."""
     prior_r, prior_rv = information(predicted.robot_cov, predicted.robot_mean.ravel())
     post_r, post_rv = information(posterior.robot_cov, posterior.robot_mean.ravel())
     prior_t, prior_tv = information(predicted.target_cov, predicted.target_mean)
@@ -120,6 +133,13 @@ def local_state(
         novel_r[outside] = 0.0
         novel_r[:, outside] = 0.0
         novel_rv[outside] = 0.0
+    fixes, fixes_vector = np.zeros((len(robots), 2, 2)), np.zeros((len(robots), 2))
+    if fix is not None:
+        k = list(robots).index(robot)
+        fixes[k], fixes_vector[k] = fix
+        rows = slice(2 * k, 2 * k + 2)
+        novel_r[rows, rows] -= fix[0]
+        novel_rv[rows] -= fix[1]
     return InformationState(
         prior_r,
         prior_rv,
@@ -129,6 +149,8 @@ def local_state(
         prior_tv,
         post_t - prior_t,
         post_tv - prior_tv,
+        fixes,
+        fixes_vector,
         {robot: 1.0},
         tuple(robots),
         tuple(targets),
@@ -163,6 +185,8 @@ def target_pass(robot: int, state: InformationState, fused: Belief, z, model) ->
         state.prior_targets_vector,
         novel,
         novel_vector,
+        np.zeros((0, 2, 2)),
+        np.zeros((0, 2)),
         {robot: 1.0},
         (),
         state.targets,
@@ -256,6 +280,17 @@ def _targets_on(state: InformationState, targets) -> tuple[dict, np.ndarray]:
     return out, holds
 
 
+@lru_cache(maxsize=4096)
+def _fix_rows(theirs: tuple, robots: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """Where a neighbour's fix rows go in this robot's robot block (``robots``), and which
+    of the neighbour's rows (``theirs``) they are: the robots both hold."""
+    index = {r: k for k, r in enumerate(theirs)}
+    into = np.array([k for k, r in enumerate(robots) if r in index], dtype=int)
+    take = np.array([index[robots[k]] for k in into], dtype=int)
+    into.flags.writeable = take.flags.writeable = False
+    return into, take
+
+
 def _replace_marginal(omega, vector, robots, neighbour, weights, priors):
     """One neighbour's robot-block prior fused into this robot's (``team.horizon``, where
     the two hold different robots): covariance intersection (``weights``: this robot's
@@ -325,6 +360,13 @@ def average(
             novel[np.ix_(rows, rows)] += wk * omega
             novel_vector[rows] += wk * vector
     arrays = {"novel_robots": novel, "novel_robots_vector": novel_vector}
+    fixes = w_self * own.novel_fixes
+    fixes_vector = w_self * own.novel_fixes_vector
+    for (state, _), wk in zip(received, w_others, strict=True):
+        into, take = _fix_rows(state.robots, own.robots)
+        fixes[into] += wk * state.novel_fixes[take]
+        fixes_vector[into] += wk * state.novel_fixes_vector[take]
+    arrays["novel_fixes"], arrays["novel_fixes_vector"] = fixes, fixes_vector
     on = [_targets_on(s, own.targets) for s in states]
     holds = np.stack([h for _, h in on])  # (K, M)
     for name in ("novel_targets", "novel_targets_vector"):
@@ -383,13 +425,27 @@ def target_omegas(state: InformationState) -> np.ndarray:
     return np.array([1.0 / w if w > 0 else team for w in heaviest.values()])
 
 
+def fix_omegas_of(state: InformationState) -> np.ndarray:
+    """Each held robot's GPS fix omega (R,): 1 / w_ik, its own weight (0 where it is
+    not weighted: its fix row is zero). Row k of the fixes is w_ik times robot k's fix,
+    which only robot k adds, so each fix within L hops counts exactly once."""
+    w = np.array([state.weights.get(r, 0.0) for r in state.robots])
+    return np.divide(1.0, w, out=np.zeros_like(w), where=w > 0)
+
+
 def fused_belief(state: InformationState) -> Belief:
     """The belief after the rounds: Omega = Omega-_L + omega dOmega_L with omega = 1 /
-    max_j w_ij for the robot block (no robot's readings counted more than once), and per
-    target over the robots that measured it (:func:`target_omegas`)."""
+    max_j w_ij for the robot block (no robot's readings counted more than once), plus
+    every robot's GPS fix exactly once (:func:`fix_omegas_of`), and per target over the
+    robots that measured it (:func:`target_omegas`)."""
     omega = 1.0 / max(state.weights.values())
     robots = state.prior_robots + omega * state.novel_robots
     robots_vector = state.prior_robots_vector + omega * state.novel_robots_vector
+    fix_omegas = fix_omegas_of(state)
+    for k in np.flatnonzero(fix_omegas):
+        rows = slice(2 * k, 2 * k + 2)
+        robots[rows, rows] += fix_omegas[k] * state.novel_fixes[k]
+        robots_vector[rows] += fix_omegas[k] * state.novel_fixes_vector[k]
     per_target = target_omegas(state)
     targets = state.prior_targets + per_target[:, None, None] * state.novel_targets
     targets_vector = state.prior_targets_vector + per_target[:, None] * state.novel_targets_vector

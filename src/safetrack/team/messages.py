@@ -20,7 +20,9 @@ Between the robots (carried by the radio, counted in network.csv):
 - :class:`Consensus` -- a robot's information pairs in consensus round ``round``
   (``team.estimation: consensus``, :mod:`safetrack.team.consensus`): ``members`` (the
   robots of its robot block, in state order), ``degree`` (robots it heard in its last
-  round), the prior and novel pairs of the robot block and of every target, and the
+  round), the prior and novel pairs of the robot block and of every target, the weighted
+  GPS fixes kept apart from the robot block's novel pair (``novel_fixes``: one 2 x 2
+  information block and 2-vector per robot of its block), and the
   weight of each robot's novel information (``weight_robots``, ``weights``) and the
   targets that robot's readings measured (``observed``, ids; a target's novel pair is
   counted with the largest weight among them, see :func:`consensus.target_omegas`). Matrices
@@ -69,7 +71,7 @@ from safetrack.errors import SafetrackError
 
 # 2: Report carries the GPS screen (reference 8); 3: Consensus, Turn, arrays (7.4);
 # 4: sparse symmetric arrays
-VERSION = 5
+VERSION = 6
 
 
 class MessageError(SafetrackError):
@@ -122,6 +124,8 @@ class Consensus:
     prior_targets_vector: np.ndarray  # (M, d)
     novel_targets: np.ndarray
     novel_targets_vector: np.ndarray
+    novel_fixes: np.ndarray  # (R, 2, 2): row k, robot k's GPS fix information, weighted
+    novel_fixes_vector: np.ndarray  # (R, 2)
     weight_robots: list[int]
     weights: list[float]
     observed: list[list[int]]  # per weight_robots entry: the target ids its readings saw
@@ -244,7 +248,7 @@ _DTYPE = "<f8"
 
 
 # Fields that hold symmetric matrices (or stacks of them): sent as upper triangles.
-_SYMMETRIC = {"prior_robots", "novel_robots", "prior_targets", "novel_targets"}
+_SYMMETRIC = {"prior_robots", "novel_robots", "prior_targets", "novel_targets", "novel_fixes"}
 
 
 _INDEX = "<u4"

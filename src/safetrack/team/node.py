@@ -411,6 +411,10 @@ class RobotNode:
             self.members.index(j) for j in own.robot_ids if j in self.members
         ]
         seen = np.flatnonzero(z.targets_valid[self.position])
+        fix = None
+        if z.gps_valid[self.position]:  # the fix its update used: (I, z) / sigma^2
+            var = self.model.gps_var
+            fix = np.eye(2) / var, z.gps[self.position] / var
         self.state = consensus.local_state(
             self.robot,
             predicted,
@@ -419,6 +423,7 @@ class RobotNode:
             self.targets,
             informed,
             [self.targets[k] for k in seen],
+            fix,
         )
         self.estimate_ms = 1e3 * (time.perf_counter() - start)
 
