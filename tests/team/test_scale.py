@@ -420,32 +420,34 @@ def test_with_a_horizon_a_robot_holds_only_what_is_near_and_stays_consistent():
     assert sent(result) < 0.75 * sent(whole)
 
 
-def test_the_target_pass_removes_the_bias_of_fusing_local_linearisations():
-    """With a radio graph that is complete, consensus has every reading, yet fusing
-    range-bearing pairs each linearised at its robot's own local posterior biases the
-    targets (errors about 2x the centralized filter's). The target pass linearises every
-    robot's readings again at the fused estimate: errors within 1.3x, NEES about 1.
-    (With observer_uncertainty on both sides: the paper's filter is overconfident.)"""
+def test_one_round_on_a_complete_radio_graph_is_about_as_good_as_the_centralized_filter():
+    """paper-n4m5 with every robot in radio range (40 m) and observer_uncertainty on both
+    sides, L = 1, seeds 0-3: each robot hears every robot's novel information once per
+    step, and the fused beliefs are nearly the centralized filter's (mean target error
+    ratio within 1.25, robot error and trace ratios within 1.1; measured 1.13, 1.04 and
+    0.98). With the paper's 10 m radio range the same L = 1 gives 1.72x target errors and
+    2.24x target traces: what limits small L is the hops."""
     from safetrack.config import load_scenario
-    from safetrack.experiments.bench_scale import _accuracy, _run_row, _with_team
+    from safetrack.experiments.bench_scale import _accuracy, _with_team
     from safetrack.sim.loop import run_scenario
 
-    scenario = load_scenario("paper-n4m5")
-    scenario = scenario.model_copy(
-        update={
-            "model": scenario.model.model_copy(update={"observer_uncertainty": True}),
-            "safety": scenario.safety.model_copy(update={"comm_range": 40.0}),
-        }
-    )
-    scenario = _with_team(scenario, planning="parallel", estimation="consensus", consensus_rounds=1)
-    central = _accuracy(run_scenario(scenario))
-    ratio = {}
-    for second in (False, True):
-        row = _run_row("x", run_team(_with_team(scenario, consensus_target_pass=second)), {})
-        ratio[second] = row["sq_err_targets"] / central["sq_err_targets"]
-        if second:
-            assert row["nees_targets"] <= 1.5
-    assert ratio[False] > 1.5 and ratio[True] < 1.3
+    ratios = []
+    for seed in range(4):
+        scenario = load_scenario("paper-n4m5").model_copy(update={"seed": seed})
+        scenario = scenario.model_copy(
+            update={
+                "model": scenario.model.model_copy(update={"observer_uncertainty": True}),
+                "safety": scenario.safety.model_copy(update={"comm_range": 40.0}),
+            }
+        )
+        scenario = _with_team(scenario, planning="parallel")
+        central = _accuracy(run_scenario(scenario))
+        team = _with_team(scenario, estimation="consensus", consensus_rounds=1)
+        result = _accuracy(run_team(team))
+        ratios.append({k: result[k] / central[k] for k in central if not k.startswith("nees")})
+    mean = {k: np.mean([r[k] for r in ratios]) for k in ratios[0]}
+    assert mean["sq_err_targets"] < 1.25 and mean["trace_targets"] < 1.25
+    assert mean["sq_err_robots"] < 1.1 and mean["trace_robots"] < 1.1
 
 
 def test_the_target_pass_pair_is_one_iterated_ekf_step_from_the_fused_estimate():

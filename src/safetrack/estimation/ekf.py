@@ -72,13 +72,18 @@ def joseph_update(
     return x_new, symmetrize(P_new)
 
 
+def predicted_robot_cov(robot_cov: np.ndarray, model: SystemModel) -> np.ndarray:
+    """The robots' covariance (2N, 2N) after a step of p + u, whatever u: the covariance of
+    the positions the step's input leads to, which the safety filter's margins are for."""
+    return robot_cov + model.robot_process_var * np.eye(robot_cov.shape[0])
+
+
 def predict(belief: Belief, u: np.ndarray, model: SystemModel) -> Belief:
     """Prior of the next step: robots move by u (N, 2), targets by their motion model."""
-    n = belief.n_robots
     target_mean, target_cov = model.target_motion.predict(belief.target_mean, belief.target_cov)
     return Belief(
         robot_mean=belief.robot_mean + u,
-        robot_cov=belief.robot_cov + model.robot_process_var * np.eye(2 * n),
+        robot_cov=predicted_robot_cov(belief.robot_cov, model),
         target_mean=target_mean,
         target_cov=symmetrize(target_cov),
     )

@@ -18,6 +18,7 @@ import numpy as np
 from safetrack.config import Scenario, covariance_from
 from safetrack.estimation import filter_step, make_estimator, planning_model
 from safetrack.estimation.belief import Belief
+from safetrack.estimation.ekf import predicted_robot_cov
 from safetrack.estimation.gps import GpsGate
 from safetrack.models import SystemModel
 from safetrack.planning import PlanningProblem, get_planner
@@ -135,7 +136,10 @@ def run_scenario(
                 belief, plan_model, scenario.planner, candidates, scenario.seed
             )
             plan = planner.plan(problem, rng)
-            safe = safety.filter(belief.robot_mean, belief.robot_cov, plan.controls)
+            # Margins for the positions the step ends at: the estimate's error and the
+            # step's own motion noise (reference 2.7).
+            cov = predicted_robot_cov(belief.robot_cov, model)
+            safe = safety.filter(belief.robot_mean, cov, plan.controls)
             planned = belief.robot_mean + safe.u
 
             world.step(safe.u, rng)

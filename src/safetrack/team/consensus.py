@@ -164,8 +164,9 @@ def target_pass(robot: int, state: InformationState, fused: Belief, z, model) ->
     first pass's fused estimate x_f (and fused robot positions): dOmega = H^T R^-1 H and
     dq = H^T R^-1 (z - h(x_f) + H x_f), the pair of one Gauss-Newton step of the MAP
     estimate. The first pass fuses pairs each linearised at its robot's own local posterior,
-    which for range-bearing readings at short range differ enough to bias the fused mean;
-    after the rounds the robots' x_f nearly agree. The robot block is the first pass's (not
+    which for range-bearing readings at short range can differ enough to bias the fused
+    mean (reference 7.4 says where it was seen and where not); after the rounds the
+    robots' x_f nearly agree. The robot block is the first pass's (not
     in this state); the weights start again, so no reading counts more than once."""
     x = fused.target_mean
     seen, observers, sub = measured(z)  # (the others get no information)

@@ -24,6 +24,7 @@ import numpy as np
 from safetrack.config import Scenario
 from safetrack.estimation import filter_step, make_estimator, planning_model
 from safetrack.estimation.belief import Belief
+from safetrack.estimation.ekf import predicted_robot_cov
 from safetrack.estimation.gps import GpsGate
 from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements
@@ -337,9 +338,8 @@ class RobotNode:
         rows = np.stack([2 * local, 2 * local + 1], axis=1).ravel()
         b = self.belief
         own = int(np.flatnonzero(local == self.position)[0])
-        safe = self.safety.filter(
-            b.robot_mean[local], b.robot_cov[np.ix_(rows, rows)], self.u_des[local], own=own
-        )
+        cov = predicted_robot_cov(b.robot_cov[np.ix_(rows, rows)], self.model)  # (see loop)
+        safe = self.safety.filter(b.robot_mean[local], cov, self.u_des[local], own=own)
         self.u_team = self.u_des.copy()  # its guess of what the others apply
         self.u_team[local] = safe.u
         self.u_applied = safe.u[own].copy()
