@@ -27,7 +27,7 @@ model:
   sensing_range: 12.0
   # The target update counts the observer's own position error (reference 2.3): the
   # paper's update leaves it out and is overconfident here even centralized (target NEES
-  # 3.4 against 1.4 with it, errors no larger).
+  # 2.9 against 1.5 with it, errors no larger).
   observer_uncertainty: true
 planner:
   kind: greedy
