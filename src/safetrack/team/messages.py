@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import msgpack
@@ -254,12 +255,21 @@ _SYMMETRIC = {"prior_robots", "novel_robots", "prior_targets", "novel_targets", 
 _INDEX = "<u4"
 
 
+@lru_cache(maxsize=256)
+def _triangle(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The row and column indices of an n x n matrix's upper triangle, row by row (cached:
+    every Consensus record sends a few sizes many times)."""
+    rows, cols = np.triu_indices(n)
+    rows.flags.writeable = cols.flags.writeable = False
+    return rows, cols
+
+
 def _array_to_wire(value: np.ndarray, symmetric: bool) -> dict:
     value = np.ascontiguousarray(value, dtype=_DTYPE)
     out = {"dtype": _DTYPE, "shape": list(value.shape)}
     if not symmetric:
         return {**out, "data": value.tobytes()}
-    rows, cols = np.triu_indices(value.shape[-1])  # each trailing matrix's upper triangle
+    rows, cols = _triangle(value.shape[-1])  # each trailing matrix's upper triangle
     upper = value[..., rows, cols].ravel()
     nonzero = np.flatnonzero(upper.view(np.uint64))  # bits: -0.0 is sent, so it is kept
     if 12 * nonzero.size < 8 * upper.size:  # an index and a double beat a double each
@@ -277,7 +287,7 @@ def _array_from_wire(value: Any) -> np.ndarray:
         if not value.get("symmetric", False):
             return data.reshape(shape)
         n = shape[-1]
-        rows, cols = np.triu_indices(n)
+        rows, cols = _triangle(n)
         if "index" in value:
             upper = np.zeros(int(np.prod(shape[:-2], dtype=int)) * rows.size)
             upper[np.frombuffer(value["index"], dtype=_INDEX)] = data
