@@ -202,6 +202,10 @@ def _schur(omega, vector, keep, drop, definite: bool = False):
     information; for a novel pair, what the readings say of ``keep`` with ``drop``
     unknown, never more than they say jointly (pseudo-inverse: readings need not inform
     every dropped row)."""
+    if not definite and drop.size:
+        # A dropped row with no information adds nothing (the pseudo-inverse below cuts
+        # it): a novel pair informs few robots, so most of its dropped rows are zero.
+        drop = drop[np.any(omega[drop] != 0, axis=1)]
     if drop.size == 0:
         return omega[np.ix_(keep, keep)], vector[keep]
     cross = omega[np.ix_(keep, drop)]
