@@ -430,7 +430,7 @@ def target_omegas(state: InformationState) -> np.ndarray:
     return np.array([1.0 / w if w > 0 else team for w in heaviest.values()])
 
 
-def fix_omegas_of(state: InformationState) -> np.ndarray:
+def fix_omegas(state: InformationState) -> np.ndarray:
     """Each held robot's GPS fix omega (R,): 1 / w_ik, its own weight (0 where it is
     not weighted: its fix row is zero). Row k of the fixes is w_ik times robot k's fix,
     which only robot k adds, so each fix within L hops counts exactly once."""
@@ -441,16 +441,16 @@ def fix_omegas_of(state: InformationState) -> np.ndarray:
 def fused_belief(state: InformationState) -> Belief:
     """The belief after the rounds: Omega = Omega-_L + omega dOmega_L with omega = 1 /
     max_j w_ij for the robot block (no robot's readings counted more than once), plus
-    every robot's GPS fix exactly once (:func:`fix_omegas_of`), and per target over the
+    every robot's GPS fix exactly once (:func:`fix_omegas`), and per target over the
     robots that measured it (:func:`target_omegas`)."""
     omega = 1.0 / max(state.weights.values())
     robots = state.prior_robots + omega * state.novel_robots
     robots_vector = state.prior_robots_vector + omega * state.novel_robots_vector
-    fix_omegas = fix_omegas_of(state)
-    for k in np.flatnonzero(fix_omegas):
+    per_fix = fix_omegas(state)
+    for k in np.flatnonzero(per_fix):
         rows = slice(2 * k, 2 * k + 2)
-        robots[rows, rows] += fix_omegas[k] * state.novel_fixes[k]
-        robots_vector[rows] += fix_omegas[k] * state.novel_fixes_vector[k]
+        robots[rows, rows] += per_fix[k] * state.novel_fixes[k]
+        robots_vector[rows] += per_fix[k] * state.novel_fixes_vector[k]
     per_target = target_omegas(state)
     targets = state.prior_targets + per_target[:, None, None] * state.novel_targets
     targets_vector = state.prior_targets_vector + per_target[:, None] * state.novel_targets_vector
