@@ -293,8 +293,10 @@ class TeamConfig(Strict):
     # the fused target estimate, and L more rounds average those target pairs (7.4).
     consensus_target_pass: bool = False
     # The weights of the prior pairs' average: Metropolis weights scaled by each pair's
-    # information (per target, and once for the robot block), or Metropolis alone.
-    consensus_priors: Literal["information", "metropolis"] = "information"
+    # information (per target, and once for the robot block), Metropolis alone, or the
+    # weights that maximise the fused information's determinant (optimal covariance
+    # intersection: the least uncertainty, for more compute).
+    consensus_priors: Literal["information", "metropolis", "determinant"] = "information"
     # consensus: a robot keeps in its belief (and sends) only the robots and targets
     # within this many metres of its estimate; None = the whole team. At least
     # safety_radius + safety.comm_range.

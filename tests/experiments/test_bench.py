@@ -59,5 +59,9 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
         "team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5"
     }  # fmt: skip
     assert {r["variant"] for r in by("team_consensus")} == {v[0] for v in CONSENSUS_VARIANTS}
+    for row in by("team_consensus"):  # the error of the targets in range needs a range
+        ranged = row["scenario"] == "team-n20m20-range"
+        assert (row["sq_err_near"] is not None) == ranged
+        assert not ranged or 0 < row["sq_err_near"] < row["sq_err_targets"]
     (cold,) = by("cold_plan")
     assert 1e3 * cold["median_wall_s"] > cold["median_startup_ms"] > 0

@@ -184,7 +184,7 @@ def test_metropolis_weights_are_convex():
         assert own + sum(weights) == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize("priors", ["information", "metropolis"])
+@pytest.mark.parametrize("priors", ["information", "metropolis", "determinant"])
 def test_one_round_on_a_complete_graph_counts_every_reading_once(priors):
     """Three robots that all hear each other, with the same prior: Metropolis weights are
     1/3 each, omega = 3, and the fused information is the prior plus every robot's
@@ -212,6 +212,46 @@ def test_one_round_on_a_complete_graph_counts_every_reading_once(priors):
     )
     targets = same_prior["prior_targets"] + sum(s.novel_targets for s in states)
     np.testing.assert_allclose(np.linalg.inv(belief.target_cov), targets, rtol=1e-10)
+
+
+def test_determinant_weights_are_the_optimum_of_covariance_intersection():
+    """Newton's weights against SciPy's SLSQP started from every vertex and the centre, on
+    random stacks of information matrices (d = 2, 4, 8; up to 6 pairs, some missing):
+    on the simplex, zero where a pair is missing, and no smaller log det than SLSQP's."""
+    from scipy.optimize import minimize
+
+    from safetrack.team.consensus import determinant_weights
+
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        k, m, d = rng.integers(1, 7), rng.integers(1, 4), rng.choice([2, 4, 8])
+        a = rng.normal(size=(k, m, d, d)) * rng.uniform(0.1, 3.0, size=(k, m, 1, 1))
+        omegas = a @ np.swapaxes(a, -1, -2) + 0.05 * np.eye(d)
+        held = rng.uniform(size=(k, m)) < 0.8
+        held[0] = True
+        w = determinant_weights(omegas, held * rng.uniform(0.1, 1.0, size=(k, m)))
+        np.testing.assert_allclose(w.sum(axis=0), 1.0, rtol=1e-12)
+        assert (w >= 0).all() and (w[~held] == 0).all()
+        for col in range(m):
+            rows = np.flatnonzero(held[:, col])
+
+            def cost(x, stack=omegas[rows, col]):
+                return -np.linalg.slogdet(np.einsum("k,kij->ij", x, stack))[1]
+
+            starts = [np.full(rows.size, 1.0 / rows.size)]
+            starts += [0.9 * np.eye(rows.size)[j] + 0.1 / rows.size for j in range(rows.size)]
+            best = min(
+                minimize(
+                    cost,
+                    x0,
+                    bounds=[(0.0, 1.0)] * rows.size,
+                    constraints=[{"type": "eq", "fun": lambda x: x.sum() - 1.0}],
+                    method="SLSQP",
+                    options={"ftol": 1e-14, "maxiter": 500},
+                ).fun
+                for x0 in starts
+            )
+            assert cost(w[rows, col]) <= best + 1e-6
 
 
 def chain_rounds(states: list, rounds: int) -> list:

@@ -118,6 +118,13 @@ def format_scale_rows(rows: list[dict]) -> list[str]:
                 f"against centralized: sq. error robots {row['sq_err_robots_ratio']:.2f}x "
                 f"targets {row['sq_err_targets_ratio']:.2f}x, trace robots "
                 f"{row['trace_robots_ratio']:.2f}x targets {row['trace_targets_ratio']:.2f}x; "
+                + (
+                    ""
+                    if row["sq_err_near"] is None
+                    else f"targets in sensing range sq. error {row['sq_err_near']:.3f} "
+                    f"(centralized {row['central_sq_err_near']:.3f}) m^2 each; "
+                )
+                + f"estimate {row['estimate_ms']:.1f} ms; "
                 f"per robot per step {row['messages_per_robot']:.1f} messages, "
                 f"{row['bytes_per_robot'] / 1e3:.1f} kB (flood "
                 f"{row['flood_messages_per_robot']:.1f}, {row['flood_bytes_per_robot'] / 1e3:.1f}"
@@ -247,11 +254,13 @@ def bench_parallel_agreement(sizes=(10, 20, 50, 100), problems: int = 10) -> lis
     return rows
 
 
-# team-consensus's target updates: (label, model.observer_uncertainty, the target pass)
+# team-consensus's variants: (label, model.observer_uncertainty, the target pass,
+# team.consensus_priors)
 CONSENSUS_VARIANTS = (
-    ("paper filter", False, False),
-    ("+observer noise", True, False),
-    ("+obs., 2nd pass", True, True),
+    ("paper filter", False, False, "information"),
+    ("+observer noise", True, False, "information"),
+    ("+obs., 2nd pass", True, True, "information"),
+    ("+obs., det. CI", True, False, "determinant"),
 )
 
 
@@ -260,9 +269,11 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
     team-n20m20-range (whole-team beliefs) and the paper settings (sensing range unlimited:
     sequential planning), for L rounds, with the paper's target update, with
     ``model.observer_uncertainty`` (both sides the same filter), and with that and
-    ``team.consensus_target_pass``: mean NEES per dimension from step 5, squared errors
-    and traces as ratios to the centralized run's, messages and bytes per robot per step
-    against flood."""
+    ``team.consensus_target_pass``, and with the prior weights of optimal covariance
+    intersection (``team.consensus_priors: determinant``): mean NEES per dimension from
+    step 5, squared errors and traces as ratios to the centralized run's, and (with a
+    sensing range) the squared error of the targets within it of each robot, which its
+    plan acts on; messages and bytes per robot per step against flood."""
     from safetrack.config import load_scenario
     from safetrack.sim.loop import run_scenario
     from safetrack.team.launch import run_team
@@ -270,7 +281,7 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
     rows = []
     for name in ("team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5"):
         references: dict[bool, tuple] = {}
-        for label, observer, second_pass in CONSENSUS_VARIANTS:
+        for label, observer, second_pass, priors in CONSENSUS_VARIANTS:
             scenario = load_scenario(name, steps=steps)
             model = scenario.model.model_copy(update={"observer_uncertainty": observer})
             # The choices are exchanged (parallel; sequential without a sensing range), so
@@ -278,20 +289,26 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
             base = _with_team(scenario.model_copy(update={"model": model}), planning="parallel")
             if observer not in references:  # the target pass changes neither of these
                 flood = run_team(_with_team(base, estimation="flood"))
+                reference = run_scenario(base)
                 references[observer] = (
-                    _accuracy(run_scenario(base)),
+                    {**_accuracy(reference), "sq_err_near": _near_error(reference)},
                     _run_row("team_consensus", flood, {}),
                 )
             central, flood = references[observer]
             for L in rounds:
-                team = {"consensus_rounds": L, "consensus_target_pass": second_pass}
+                team = {
+                    "consensus_rounds": L,
+                    "consensus_target_pass": second_pass,
+                    "consensus_priors": priors,
+                }
                 result = run_team(_with_team(base, estimation="consensus", **team))
                 extra = {"scenario": name, "rounds": L, "variant": label}
                 row = _run_row("team_consensus", result, extra)
                 for key in ("sq_err_robots", "sq_err_targets", "trace_robots", "trace_targets"):
                     row[key + "_ratio"] = row[key] / central[key]
-                for key in ("nees_robots", "nees_targets"):
+                for key in ("nees_robots", "nees_targets", "sq_err_near"):
                     row["central_" + key] = central[key]
+                row["sq_err_near"] = _near_error(result)
                 row["flood_bytes_per_robot"] = flood["bytes_per_robot"]
                 row["flood_messages_per_robot"] = flood["messages_per_robot"]
                 rows.append(row)
@@ -303,9 +320,35 @@ def _with_team(scenario, **team):
 
 
 def _late(metrics: list[dict]) -> list[dict]:
-    """The rows that judge a filter: from step 5 (after the prior's transient), or the
-    second half of a shorter run."""
-    return metrics[5:] if len(metrics) > 10 else metrics[len(metrics) // 2 :]
+    """The rows that judge a filter (:func:`_late_steps`)."""
+    return metrics[_late_steps(len(metrics))]
+
+
+def _late_steps(rows: int) -> slice:
+    """From step 5 (after the prior's transient), or the second half of a shorter run."""
+    return slice(5, None) if rows > 10 else slice(rows // 2, None)
+
+
+def _near_error(result) -> float | None:
+    """The mean squared error (m^2 per target) of every robot's estimate of the targets
+    within the sensing range of its true position, from step 5 (None without a sensing
+    range): the targets its own plan acts on. A team run's are each robot's own beliefs;
+    a centralized run's, the one shared belief."""
+    sensing = result.scenario.model.sensing_range
+    if sensing is None:
+        return None
+    late = _late_steps(len(result.metrics))
+    robots, targets = result.true_robots[late], result.true_targets[late]
+    arrays = result.team.get("arrays", {})
+    if "beliefs_targets" in arrays:
+        estimates = arrays["beliefs_targets"][late][..., :2]  # (T, N, M, 2)
+    else:
+        estimates = np.broadcast_to(
+            result.est_targets[late][:, None, :, :2], (*robots.shape[:2], *targets.shape[1:])
+        )
+    near = np.linalg.norm(robots[:, :, None] - targets[:, None], axis=-1) <= sensing
+    errors = np.sum((estimates - targets[:, None]) ** 2, axis=-1)
+    return float(np.mean(errors[near & np.isfinite(errors)]))
 
 
 def _accuracy(result) -> dict:

@@ -312,13 +312,85 @@ def _replace_marginal(omega, vector, robots, neighbour, weights, priors):
     own_omega, own_vector = _schur(omega, vector, c, rest, definite=True)
     their_omega, their_vector = _marginal(neighbour, "prior_robots", common, definite=True)
     w = np.asarray(weights, dtype=float)
-    if priors == "information":
+    if priors in ("information", "determinant"):
         w = w * np.array([np.trace(own_omega), np.trace(their_omega)])
+    if priors == "determinant":  # the pair's optimum, neighbour by neighbour
+        w = determinant_weights(np.stack([own_omega, their_omega])[:, None], w[:, None])[:, 0]
     w = w / w.sum()
     omega, vector = omega.copy(), vector.copy()
     omega[np.ix_(c, c)] += w[1] * (their_omega - own_omega)  # = w0 own + w1 theirs - own
     vector[c] += w[1] * (their_vector - own_vector)
     return 0.5 * (omega + omega.T), vector
+
+
+def determinant_weights(omegas, weights, iterations: int = 12, tol: float = 1e-6):
+    """Covariance-intersection weights (K, M) that maximise det(sum_k w_k Omega_k) for
+    every column m over the simplex (``priors="determinant"``): ``omegas`` (K, M, d, d),
+    ``weights`` (K, M) the start, zero where a pair is missing (it stays zero).
+
+    The criterion is Julier and Uhlmann's ("A non-divergent estimation algorithm in the
+    presence of unknown correlations", ACC 1997): any convex weights keep the fused
+    belief consistent, these keep the most information (the smallest uncertainty
+    ellipsoid). log det is concave in w, so Newton's method on the simplex finds the
+    optimum: gradient g_k = tr(F^-1 Omega_k), Hessian -tr(F^-1 Omega_k F^-1 Omega_l)
+    (F = sum w_k Omega_k), with the weights at zero whose g_k <= d (the optimality
+    condition: sum_k w_k g_k = d) held out of the step, and a step that stays in the
+    simplex and raises log det. Stops when the first-order gain of a step is below
+    ``tol`` nats in every column."""
+    k_count, m_count, d, _ = omegas.shape
+    held = weights > 0
+    w = weights / weights.sum(axis=0)
+    eye = np.eye(k_count)
+    stacked = omegas.transpose(1, 2, 0, 3).reshape(m_count, d, k_count * d)
+    for _ in range(iterations):
+        fused = np.einsum("km,kmij->mij", w, omegas)
+        solved = np.linalg.solve(fused, stacked).reshape(m_count, d, k_count, d)
+        solved = solved.transpose(2, 0, 1, 3)  # F^-1 Omega_k, one factorisation per column
+        gain = np.einsum("kmii->km", solved)
+        hessian = -np.einsum("kmij,lmji->mkl", solved, solved)
+        free = held & ((w > 0) | (gain > d))
+        for _ in range(k_count):  # a weight at zero that the step would lower stays out
+            step = _newton_step(hessian, gain, free, eye)
+            stuck = (w <= 0) & (step < 0) & free
+            if not stuck.any():
+                break
+            free &= ~stuck
+        if np.max(np.sum(gain * step, axis=0)) < tol:
+            break
+        ratio = np.divide(w, -step, out=np.full_like(w, np.inf), where=step < 0)
+        alpha = np.minimum(1.0, ratio.min(axis=0))
+        value = np.linalg.slogdet(fused)[1]
+        for _ in range(20):
+            trial = np.clip(w + alpha * step, 0.0, None)
+            trial /= trial.sum(axis=0)
+            raised = np.linalg.slogdet(np.einsum("km,kmij->mij", trial, omegas))[1] >= value
+            if raised.all():
+                break
+            alpha = np.where(raised, alpha, 0.5 * alpha)
+        w = np.where(raised, trial, w)
+        w[w < 1e-12] = 0.0  # at the bound (a step's rounding leaves 1e-17)
+        w /= w.sum(axis=0)
+    return w
+
+
+def _newton_step(hessian, gain, free, eye):
+    """The Newton step (K, M) of every column on the simplex of its free weights (the
+    others' steps are zero): [H -1; 1' 0] [step; nu] = [-g; 0] on the free rows."""
+    k_count, m_count = gain.shape
+    f = free.T.astype(float)  # (M, K)
+    h = hessian * f[:, :, None] * f[:, None, :] - eye * (1.0 - f)[:, :, None]
+    h = h - 1e-9 * np.abs(h).max(axis=(1, 2))[:, None, None] * eye
+    kkt = np.zeros((m_count, k_count + 1, k_count + 1))
+    kkt[:, :k_count, :k_count] = h
+    kkt[:, :k_count, k_count] = -f
+    kkt[:, k_count, :k_count] = f
+    rhs = np.zeros((m_count, k_count + 1, 1))
+    rhs[:, :k_count, 0] = -gain.T * f
+    try:
+        step = np.linalg.solve(kkt, rhs)
+    except np.linalg.LinAlgError:
+        step = np.linalg.pinv(kkt, rcond=1e-10) @ rhs
+    return np.where(free, step[:, :k_count, 0].T, 0.0)
 
 
 def metropolis(degree: int, neighbour_degrees: list[int]) -> tuple[float, list[float]]:
@@ -345,7 +417,10 @@ def average(
       scaled by each pair's information tr(Omega-) and normalised, per target and once for
       the robot block: any convex weights keep covariance intersection consistent, and
       scaling keeps a well-informed robot's prior from being averaged away by neighbours
-      that know less (on team-n20m20-range with L = 1 it halves the target traces). A
+      that know less (on team-n20m20-range with L = 1 it halves the target traces).
+      ``priors="determinant"``: the weights that maximise the fused determinant
+      (:func:`determinant_weights`; on team-n20m20-range at L = 3 about half the traces
+      of the default, for several times its compute). A
       target's prior is averaged over the robots that hold it; the robot block's, when the
       sets differ (``team.horizon``), neighbour by neighbour over the robots both hold
       (:func:`_replace_marginal`).
@@ -377,9 +452,11 @@ def average(
     for name in ("novel_targets", "novel_targets_vector"):
         arrays[name] = np.tensordot(w, np.stack([t[name] for t, _ in on]), axes=1)
     targets = np.repeat(w[:, None], len(own.targets), axis=1)
-    if priors == "information":
+    if priors in ("information", "determinant"):
         targets = targets * np.stack([np.einsum("mii->m", t["prior_targets"]) for t, _ in on])
     targets = targets * holds
+    if priors == "determinant":
+        targets = determinant_weights(np.stack([t["prior_targets"] for t, _ in on]), targets)
     targets = targets / targets.sum(axis=0)
     for name in ("prior_targets", "prior_targets_vector"):
         arrays[name] = np.einsum("km,km...->m...", targets, np.stack([t[name] for t, _ in on]))
@@ -390,8 +467,11 @@ def average(
         )
     elif all(s.robots == own.robots for s in states):
         robots = w.copy()
-        if priors == "information":
+        if priors in ("information", "determinant"):
             robots = robots * np.array([np.trace(s.prior_robots) for s in states])
+        if priors == "determinant":
+            omegas = np.stack([s.prior_robots for s in states])[:, None]
+            robots = determinant_weights(omegas, robots[:, None])[:, 0]
         robots = robots / robots.sum()
         for name in ("prior_robots", "prior_robots_vector"):
             arrays[name] = np.tensordot(
