@@ -186,9 +186,9 @@ def test_metropolis_weights_are_convex():
 
 @pytest.mark.parametrize("priors", ["information", "metropolis", "determinant"])
 def test_one_round_on_a_complete_graph_counts_every_reading_once(priors):
-    """Three robots that all hear each other, with the same prior: Metropolis weights are
-    1/3 each, omega = 3, and the fused information is the prior plus every robot's
-    novel information exactly once: the centralized update."""
+    """Three robots that all hear each other, with the same prior: the first round sums
+    the novel pairs (weights 1 each, omega = 1), and the fused information is the prior
+    plus every robot's novel information exactly once: the centralized update."""
     rng = np.random.default_rng(1)
     states = [random_state(rng, r) for r in range(3)]
     same_prior = {name: getattr(states[0], name) for name in consensus.InformationState.ARRAYS}
@@ -202,7 +202,7 @@ def test_one_round_on_a_complete_graph_counts_every_reading_once(priors):
         for s in states
     ]
     fused = consensus.average(states[0], [(s, 2) for s in states[1:]], 2, priors)
-    assert fused.weights == pytest.approx({0: 1 / 3, 1: 1 / 3, 2: 1 / 3})
+    assert fused.weights == {0: 1.0, 1: 1.0, 2: 1.0}
     belief = consensus.fused_belief(fused)
     information = same_prior["prior_robots"] + sum(s.novel_robots for s in states)
     vector = same_prior["prior_robots_vector"] + sum(s.novel_robots_vector for s in states)
@@ -270,17 +270,28 @@ def chain_rounds(states: list, rounds: int) -> list:
 
 
 def test_rounds_on_a_chain_never_count_a_reading_twice():
-    """A chain 0 - 1 - 2 - 3 - 4, L rounds: omega times each robot's weight is at most 1
-    everywhere (exactly 1 for the most weighted), and alone a robot keeps its own update."""
+    """A chain 0 - 1 - 2 - 3 - 4, L rounds: the first round sums each robot's
+    neighbourhood (weight 1 for itself and its neighbours, none for the others), later
+    rounds average it (Metropolis weights are doubly stochastic: robot j's weights over
+    the team still sum to its neighbourhood's size); omega times each robot's weight is
+    at most 1 everywhere (exactly 1 for the most weighted), and alone a robot keeps its
+    own update."""
     rng = np.random.default_rng(2)
     n = 5
     states = [random_state(rng, r) for r in range(n)]
+    first = chain_rounds(states, 1)
+    for i, state in enumerate(first):
+        assert state.weights == {j: 1.0 for j in (i - 1, i, i + 1) if 0 <= j < n}
+        novel = sum(states[j].novel_robots for j in state.weights)
+        np.testing.assert_allclose(state.novel_robots, novel, rtol=1e-12)
     states = chain_rounds(states, 4)
     for state in states:
         omega = 1 / max(state.weights.values())
         assert max(omega * w for w in state.weights.values()) == pytest.approx(1.0)
         assert all(omega * w <= 1 + 1e-12 for w in state.weights.values())
-        assert sum(state.weights.values()) == pytest.approx(1.0)
+    for j in range(n):
+        size = 3 if 0 < j < n - 1 else 2
+        assert sum(s.weights.get(j, 0.0) for s in states) == pytest.approx(size)
     alone = random_state(rng, 0)
     belief = consensus.fused_belief(consensus.average(alone, [], 0))
     np.testing.assert_allclose(

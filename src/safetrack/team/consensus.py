@@ -13,8 +13,9 @@ target on its own):
   information (dOmega, dq) = the local posterior's pair minus the prior's (for a linear
   update exactly sum H^T R^-1 H and sum H^T R^-1 z of the robot's own readings);
 - a consensus round replaces every pair by the weighted average over the robot and its
-  neighbours with Metropolis weights (for the priors, by default, scaled by information;
-  see :func:`average`), pi_ij = 1 / (1 + max(d_i, d_j)) for a neighbour j,
+  neighbours (the novel pairs of the first round: their sum, see below) with
+  Metropolis weights (for the priors, by default, scaled by information; see
+  :func:`average`), pi_ij = 1 / (1 + max(d_i, d_j)) for a neighbour j,
   pi_ii = 1 - sum_j pi_ij (Xiao, Boyd and Lall, "A scheme for robust distributed sensor
   fusion based on average consensus", IPSN 2005); d is the number of robots heard;
 - after L rounds Omega = Omega-_L + omega dOmega_L (and q likewise).
@@ -24,17 +25,22 @@ Gaussians, Battistelli and Chisci, "Kullback-Leibler average, consensus on proba
 densities, and distributed state estimation with guaranteed stability", Automatica 50(3),
 2014): consistent whatever the unknown correlations between the robots' beliefs, so
 nothing is counted twice. The novel informations are independent between robots (each
-reading's noise is its own); after L rounds robot i holds sum_j w_ij dOmega_j with w =
-the i-th row of the weight matrix to the power L. HCMCI multiplies by a fixed omega (N
-recovers the centralized filter as L grows, but overcounts for small L); here omega =
-1 / max_j w_ij, carried by running the same consensus on the weights (a few numbers per
-robot within L hops): no reading is counted more than once and the most weighted exactly
-once, so the fused belief stays consistent for every L. A target's novel pair sums only
-the robots that measured it (the others' are exactly zero there), so each target takes
-its own omega_t = 1 / max over those robots of w_ij (the states carry which targets each
-robot measured): with a sensing range a robot mostly weighs itself most, and the targets
-only its neighbours saw would otherwise be counted at a fraction of once (measured on
-team-n20m20-range at L = 3: target traces 7.1x -> 3.9x the centralized filter's).
+reading's noise is its own), so any non-negative coefficients w_ij in robot i's
+sum_j w_ij dOmega_j keep it consistent if none exceeds 1 after scaling. The first round
+sums them (every state then holds only its own robot's readings, so the sum counts the
+neighbourhood's readings exactly once: with L = 1 the most a robot can know without
+relaying); later rounds average with the Metropolis weights (on team-n20m20-range at
+L = 1, one run: target errors 5.99x -> 4.75x the centralized filter's). HCMCI multiplies
+by a fixed omega (N recovers the centralized filter as L grows, but overcounts for small
+L); here omega = 1 / max_j w_ij, carried by running the same consensus on the weights (a
+few numbers per robot within L hops): no reading is counted more than once and the most
+weighted exactly once, so the fused belief stays consistent for every L. A target's
+novel pair sums only the robots that measured it (the others' are exactly zero there),
+so each target takes its own omega_t = 1 / max over those robots of w_ij (the states
+carry which targets each robot measured): with a sensing range a robot mostly weighs
+itself most, and the targets only its neighbours saw would otherwise be counted at a
+fraction of once (measured on team-n20m20-range at L = 3: target traces 7.1x -> 3.9x
+the centralized filter's).
 
 A robot's own GPS fix informs only its own position, linearly: its pair (I / sigma^2,
 z / sigma^2) is kept apart from the rest of its novel pair (``novel_fixes``, one 2 x 2
@@ -207,9 +213,9 @@ def _schur(omega, vector, keep, drop, definite: bool = False):
         # it): a novel pair informs few robots, so most of its dropped rows are zero.
         drop = drop[np.any(omega[drop] != 0, axis=1)]
     if drop.size == 0:
-        return omega[np.ix_(keep, keep)], vector[keep]
-    cross = omega[np.ix_(keep, drop)]
-    block = omega[np.ix_(drop, drop)]
+        return _block(omega, keep, keep), vector[keep]
+    cross = _block(omega, keep, drop)
+    block = _block(omega, drop, drop)
     if definite:
         solved = np.linalg.solve(block, np.column_stack([cross.T, vector[drop]]))
         gain, shift = solved[:, :-1], solved[:, -1]
@@ -220,8 +226,13 @@ def _schur(omega, vector, keep, drop, definite: bool = False):
         informed = values > 1e-9 * np.abs(omega).max()
         solve = (vectors[:, informed] / values[informed]) @ vectors[:, informed].T
         gain, shift = solve @ cross.T, solve @ vector[drop]
-    marginal = omega[np.ix_(keep, keep)] - cross @ gain
+    marginal = _block(omega, keep, keep) - cross @ gain
     return 0.5 * (marginal + marginal.T), vector[keep] - cross @ shift
+
+
+def _block(matrix, rows, columns):
+    """matrix[np.ix_(rows, columns)], in a third of its time (two takes)."""
+    return matrix.take(rows, axis=0).take(columns, axis=1)
 
 
 def _rows(ids) -> np.ndarray:
@@ -430,8 +441,13 @@ def average(
     w_self, w_others = metropolis(degree, [d for _, d in received])
     w = np.array([w_self, *w_others])
     states = [own] + [s for s, _ in received]
-    novel, novel_vector = w_self * own.novel_robots, w_self * own.novel_robots_vector
-    for (state, _), wk in zip(received, w_others, strict=True):
+    # The novel pairs' coefficients: in a first round, when every state holds only its
+    # own robot's readings, their sum (each reading once: the neighbourhood's readings
+    # exactly); after it, the Metropolis average.
+    c = np.ones_like(w) if all(_raw(s) for s in states) else w
+    c_self, c_others = c[0], c[1:]
+    novel, novel_vector = c_self * own.novel_robots, c_self * own.novel_robots_vector
+    for (state, _), wk in zip(received, c_others, strict=True):
         rows, omega, vector = _novel_robots_on(state, own.robots)
         if rows is None:
             novel += wk * omega
@@ -440,9 +456,9 @@ def average(
             novel[np.ix_(rows, rows)] += wk * omega
             novel_vector[rows] += wk * vector
     arrays = {"novel_robots": novel, "novel_robots_vector": novel_vector}
-    fixes = w_self * own.novel_fixes
-    fixes_vector = w_self * own.novel_fixes_vector
-    for (state, _), wk in zip(received, w_others, strict=True):
+    fixes = c_self * own.novel_fixes
+    fixes_vector = c_self * own.novel_fixes_vector
+    for (state, _), wk in zip(received, c_others, strict=True):
         into, take = _fix_rows(state.robots, own.robots)
         fixes[into] += wk * state.novel_fixes[take]
         fixes_vector[into] += wk * state.novel_fixes_vector[take]
@@ -450,7 +466,7 @@ def average(
     on = [_targets_on(s, own.targets) for s in states]
     holds = np.stack([h for _, h in on])  # (K, M)
     for name in ("novel_targets", "novel_targets_vector"):
-        arrays[name] = np.tensordot(w, np.stack([t[name] for t, _ in on]), axes=1)
+        arrays[name] = np.tensordot(c, np.stack([t[name] for t, _ in on]), axes=1)
     targets = np.repeat(w[:, None], len(own.targets), axis=1)
     if priors in ("information", "determinant"):
         targets = targets * np.stack([np.einsum("mii->m", t["prior_targets"]) for t, _ in on])
@@ -485,13 +501,18 @@ def average(
         arrays["prior_robots"], arrays["prior_robots_vector"] = omega, vector
     weights: dict[int, float] = {}
     observed: dict[int, tuple[int, ...]] = {}
-    for wk, s in zip(w, states, strict=True):
+    for wk, s in zip(c, states, strict=True):
         for robot, value in s.weights.items():
             weights[robot] = weights.get(robot, 0.0) + wk * value
         observed.update(s.observed)
     return InformationState(
         **arrays, weights=weights, robots=own.robots, targets=own.targets, observed=observed
     )
+
+
+def _raw(state: InformationState) -> bool:
+    """A state that holds only its own robot's readings, at weight 1 (a local state)."""
+    return len(state.weights) == 1 and next(iter(state.weights.values())) == 1.0
 
 
 def target_omegas(state: InformationState) -> np.ndarray:
