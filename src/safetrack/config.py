@@ -297,6 +297,10 @@ class TeamConfig(Strict):
     # weights that maximise the fused information's determinant (optimal covariance
     # intersection: the least uncertainty, for more compute).
     consensus_priors: Literal["information", "metropolis", "determinant"] = "information"
+    # The novel pairs after the first round (which sums them): the Metropolis average, or
+    # packed: each neighbour's pairs without this robot's own readings, combined to count
+    # the most readings at most once (needs the whole team in every belief: no horizon).
+    consensus_novel: Literal["average", "packed"] = "average"
     # consensus: a robot keeps in its belief (and sends) only the robots and targets
     # within this many metres of its estimate; None = the whole team. At least
     # safety_radius + safety.comm_range.
@@ -766,6 +770,14 @@ def check_team(scenario: Scenario, n: int, fail) -> None:
     team, comm = scenario.team, scenario.safety.comm_range
     if team.consensus_target_pass and team.estimation != "consensus":
         fail("team.consensus_target_pass: a pass of consensus; needs team.estimation consensus")
+    if team.consensus_novel == "packed" and (
+        team.estimation != "consensus" or team.horizon is not None
+    ):
+        fail(
+            "team.consensus_novel: packed subtracts a robot's own readings from its "
+            "neighbours' pairs, exact only when every robot holds the whole team; needs "
+            "team.estimation consensus and team.horizon null"
+        )
     if team.estimation == "consensus" and team.horizon is not None:
         # The robots that link the filter's neighbourhood to the rest of the team lie up
         # to one radio hop beyond it; a robot must hold them (measured: horizon 25 m with

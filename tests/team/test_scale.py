@@ -299,6 +299,80 @@ def test_rounds_on_a_chain_never_count_a_reading_twice():
     )
 
 
+def packed_rounds(states: list, edges, rounds: int, packed: bool = True) -> list:
+    """``rounds`` packed consensus rounds on the graph of ``edges`` (the raw states are
+    the first ones; ``packed=False``: averaged)."""
+    n = len(states)
+    neighbours = {i: sorted({j for e in edges for j in e if i in e} - {i}) for i in range(n)}
+    raw, degrees = states, [len(neighbours[i]) for i in range(n)]
+    for _ in range(rounds):
+        states = [
+            consensus.average(
+                states[i],
+                [(states[j], degrees[j]) for j in neighbours[i]],
+                degrees[i],
+                raw=raw[i] if packed else None,
+            )
+            for i in range(n)
+        ]
+    return states
+
+
+def test_packed_rounds_count_every_reading_within_reach_once():
+    """consensus_novel: packed. On the chain 0 - 1 - 2 - 3 - 4 after L rounds robot i
+    holds exactly the sum of the novel pairs of the robots within L hops (weight 1 each,
+    none beyond), as relaying them would; on the 4-cycle 0 - 1 - 2 - 3 - 0 after two
+    rounds every robot counts all four once (halves of overlapping sums), where the
+    Metropolis average counts the opposite robot at 2/3."""
+    rng = np.random.default_rng(4)
+    chain = [random_state(rng, r, n=5) for r in range(5)]
+    for rounds in (2, 3):
+        for i, state in enumerate(packed_rounds(chain, [(k, k + 1) for k in range(4)], rounds)):
+            reach = [j for j in range(5) if abs(i - j) <= rounds]
+            assert state.weights == pytest.approx({j: 1.0 for j in reach}, abs=1e-9)
+            for name in NOVEL:
+                expected = sum(getattr(chain[j], name) for j in reach)
+                np.testing.assert_allclose(getattr(state, name), expected, atol=1e-9)
+    cycle = [random_state(rng, r, n=4) for r in range(4)]
+    edges = [(0, 1), (1, 2), (2, 3), (3, 0)]
+    for state in packed_rounds(cycle, edges, 2):
+        omega = 1 / max(state.weights.values())
+        assert {j: omega * w for j, w in state.weights.items()} == pytest.approx(
+            dict.fromkeys(range(4), 1.0), abs=1e-9
+        )
+    for i, state in enumerate(packed_rounds(cycle, edges, 2, packed=False)):
+        opposite = (i + 2) % 4
+        assert state.weights[opposite] / max(state.weights.values()) == pytest.approx(2 / 3)
+
+
+def test_packed_consensus_on_the_paper_settings_is_about_the_centralized_filter():
+    """paper-n4m5 and paper-n6m5 with the paper's radio range, L = 3, seeds 0-1,
+    observer_uncertainty on both sides: target errors and traces within 1.3x of the
+    centralized filter's (measured over seeds 0-3: 1.11-1.15x and 1.05-1.16x; averaged
+    instead of packed: 1.23-1.25x and 1.53-1.89x), robots' within 1.1x, and target NEES
+    within 0.3 of the centralized filter's own."""
+    from safetrack.experiments.bench_scale import _accuracy, _with_team
+    from safetrack.sim.loop import run_scenario
+
+    for name in ("paper-n4m5", "paper-n6m5"):
+        ratios, nees = [], []
+        for seed in range(2):
+            scenario = load_scenario(name).model_copy(update={"seed": seed})
+            model = scenario.model.model_copy(update={"observer_uncertainty": True})
+            scenario = _with_team(scenario.model_copy(update={"model": model}), planning="parallel")
+            central = _accuracy(run_scenario(scenario))
+            team = _with_team(
+                scenario, estimation="consensus", consensus_rounds=3, consensus_novel="packed"
+            )
+            result = _accuracy(run_team(team))
+            ratios.append({k: result[k] / central[k] for k in central if not k.startswith("nees")})
+            nees.append(result["nees_targets"] - central["nees_targets"])
+        mean = {k: np.mean([r[k] for r in ratios]) for k in ratios[0]}
+        assert mean["sq_err_targets"] < 1.3 and mean["trace_targets"] < 1.3, (name, mean)
+        assert mean["sq_err_robots"] < 1.1 and mean["trace_robots"] < 1.1, (name, mean)
+        assert np.mean(nees) < 0.3, (name, nees)
+
+
 def test_consensus_run_on_team_n20m20_range_is_consistent_safe_and_local():
     """The built-in scale scenario as shipped (consensus, L = 3, parallel, memory): the true
     team connected and apart at every step from step 1, every robot's belief consistent

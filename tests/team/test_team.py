@@ -142,6 +142,12 @@ def test_relay_scenario_survives_a_death_and_loss(tmp_path):
             [],
             "team.consensus_target_pass: a pass of consensus; needs team.estimation consensus",
         ),
+        (
+            {"team": {"estimation": "consensus", "consensus_novel": "packed", "horizon": 40.0}},
+            [],
+            "team.consensus_novel: packed subtracts a robot's own readings",
+        ),
+        ({"team": {"consensus_novel": "pooled"}}, [], "team.consensus_novel: Input should be"),
         ({"network": {"loss": 1.0}}, [], "network.loss"),
         ({}, ["--loss", "-0.1"], "--loss: Input should be greater than or equal to 0 (got -0.1)"),
         ({"failures": [{"robot": 4, "step": 3}]}, [], "failures.0.robot: no robot 4"),

@@ -254,13 +254,13 @@ def bench_parallel_agreement(sizes=(10, 20, 50, 100), problems: int = 10) -> lis
     return rows
 
 
-# team-consensus's variants: (label, model.observer_uncertainty, the target pass,
-# team.consensus_priors)
+# team-consensus's variants: (label, model.observer_uncertainty, what they set in team)
 CONSENSUS_VARIANTS = (
-    ("paper filter", False, False, "information"),
-    ("+observer noise", True, False, "information"),
-    ("+obs., 2nd pass", True, True, "information"),
-    ("+obs., det. CI", True, False, "determinant"),
+    ("paper filter", False, {}),
+    ("+observer noise", True, {}),
+    ("+obs., 2nd pass", True, {"consensus_target_pass": True}),
+    ("+obs., det. CI", True, {"consensus_priors": "determinant"}),
+    ("+obs., packed", True, {"consensus_novel": "packed"}),
 )
 
 
@@ -269,8 +269,9 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
     team-n20m20-range (whole-team beliefs) and the paper settings (sensing range unlimited:
     sequential planning), for L rounds, with the paper's target update, with
     ``model.observer_uncertainty`` (both sides the same filter), and with that and
-    ``team.consensus_target_pass``, and with the prior weights of optimal covariance
-    intersection (``team.consensus_priors: determinant``): mean NEES per dimension from
+    ``team.consensus_target_pass``, with the prior weights of optimal covariance
+    intersection (``team.consensus_priors: determinant``), and with the novel pairs
+    packed (``team.consensus_novel: packed``): mean NEES per dimension from
     step 5, squared errors and traces as ratios to the centralized run's, and (with a
     sensing range) the squared error of the targets within it of each robot, which its
     plan acts on; messages and bytes per robot per step against flood."""
@@ -281,7 +282,7 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
     rows = []
     for name in ("team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5"):
         references: dict[bool, tuple] = {}
-        for label, observer, second_pass, priors in CONSENSUS_VARIANTS:
+        for label, observer, variant in CONSENSUS_VARIANTS:
             scenario = load_scenario(name, steps=steps)
             model = scenario.model.model_copy(update={"observer_uncertainty": observer})
             # The choices are exchanged (parallel; sequential without a sensing range), so
@@ -296,12 +297,8 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
                 )
             central, flood = references[observer]
             for L in rounds:
-                team = {
-                    "consensus_rounds": L,
-                    "consensus_target_pass": second_pass,
-                    "consensus_priors": priors,
-                }
-                result = run_team(_with_team(base, estimation="consensus", **team))
+                team = {"estimation": "consensus", "consensus_rounds": L, **variant}
+                result = run_team(_with_team(base, **team))
                 extra = {"scenario": name, "rounds": L, "variant": label}
                 row = _run_row("team_consensus", result, extra)
                 for key in ("sq_err_robots", "sq_err_targets", "trace_robots", "trace_targets"):

@@ -417,6 +417,7 @@ def average(
     received: list[tuple[InformationState, int]],
     degree: int,
     priors: str = "information",
+    raw: InformationState | None = None,
 ) -> InformationState:
     """One consensus round: the weighted average of the robot's state and its neighbours'
     (``received``: each state with the degree its sender reported).
@@ -435,6 +436,10 @@ def average(
       target's prior is averaged over the robots that hold it; the robot block's, when the
       sets differ (``team.horizon``), neighbour by neighbour over the robots both hold
       (:func:`_replace_marginal`).
+
+    ``raw`` (``team.consensus_novel: packed``): this robot's own local state of the pass
+    (its readings alone). After the first round, where every state holds the same
+    bodies, the novel pairs are then packed instead of averaged (:func:`_packed`).
     """
     if not received:
         return own
@@ -443,30 +448,121 @@ def average(
     states = [own] + [s for s, _ in received]
     # The novel pairs' coefficients: in a first round, when every state holds only its
     # own robot's readings, their sum (each reading once: the neighbourhood's readings
-    # exactly); after it, the Metropolis average.
-    c = np.ones_like(w) if all(_raw(s) for s in states) else w
-    c_self, c_others = c[0], c[1:]
-    novel, novel_vector = c_self * own.novel_robots, c_self * own.novel_robots_vector
-    for (state, _), wk in zip(received, c_others, strict=True):
+    # exactly); after it, packed where every state holds the same bodies, else the
+    # Metropolis average.
+    if all(_raw(s) for s in states):
+        sources, c = states, np.ones_like(w)
+    elif raw is not None and all(
+        s.robots == own.robots and s.targets == own.targets for s in states
+    ):
+        sources, c = _packed(states, raw)
+    else:
+        sources, c = states, w
+    arrays, weights = _novel_combination(own, sources, c)
+    arrays.update(_prior_average(own, states, w, priors))
+    observed: dict[int, tuple[int, ...]] = {}
+    for s in states:
+        observed.update(s.observed)
+    return InformationState(
+        **arrays, weights=weights, robots=own.robots, targets=own.targets, observed=observed
+    )
+
+
+def _novel_combination(own: InformationState, sources: list, c: np.ndarray):
+    """The novel pairs sum_k c_k (those of ``sources``) on ``own``'s bodies (a source's
+    robot pair marginalised to the robots both hold, its target pairs zero where it lacks
+    a target), and the weight each robot's readings then have."""
+    novel = np.zeros_like(own.novel_robots)
+    novel_vector = np.zeros_like(own.novel_robots_vector)
+    fixes, fixes_vector = np.zeros_like(own.novel_fixes), np.zeros_like(own.novel_fixes_vector)
+    for state, ck in zip(sources, c, strict=True):
         rows, omega, vector = _novel_robots_on(state, own.robots)
         if rows is None:
-            novel += wk * omega
-            novel_vector += wk * vector
+            novel += ck * omega
+            novel_vector += ck * vector
         else:
-            novel[np.ix_(rows, rows)] += wk * omega
-            novel_vector[rows] += wk * vector
-    arrays = {"novel_robots": novel, "novel_robots_vector": novel_vector}
-    fixes = c_self * own.novel_fixes
-    fixes_vector = c_self * own.novel_fixes_vector
-    for (state, _), wk in zip(received, c_others, strict=True):
+            novel[np.ix_(rows, rows)] += ck * omega
+            novel_vector[rows] += ck * vector
         into, take = _fix_rows(state.robots, own.robots)
-        fixes[into] += wk * state.novel_fixes[take]
-        fixes_vector[into] += wk * state.novel_fixes_vector[take]
-    arrays["novel_fixes"], arrays["novel_fixes_vector"] = fixes, fixes_vector
+        fixes[into] += ck * state.novel_fixes[take]
+        fixes_vector[into] += ck * state.novel_fixes_vector[take]
+    arrays = {
+        "novel_robots": novel,
+        "novel_robots_vector": novel_vector,
+        "novel_fixes": fixes,
+        "novel_fixes_vector": fixes_vector,
+    }
+    on = [_targets_on(s, own.targets)[0] for s in sources]
+    for name in ("novel_targets", "novel_targets_vector"):
+        arrays[name] = np.tensordot(c, np.stack([t[name] for t in on]), axes=1)
+    weights: dict[int, float] = {}
+    for state, ck in zip(sources, c, strict=True):
+        for robot, value in state.weights.items():
+            weights[robot] = weights.get(robot, 0.0) + ck * value
+    return arrays, weights
+
+
+def _packed(states: list, raw: InformationState) -> tuple[list, np.ndarray]:
+    """Novel pairs to combine, and their coefficients, that count the most readings, none
+    more than once: this robot's state, its own readings alone (``raw``), and each
+    neighbour's state without this robot's readings (it knows their exact weight there:
+    subtracting them is exact, every state being a linear combination of the robots'
+    own pairs when all hold the same bodies). The coefficients maximise sum_j c_j, c_j
+    the weight of robot j's readings, subject to c_j <= 1 (a linear program, HiGHS). On
+    a tree this is robot i's readings within the rounds' hops, each exactly once; where
+    two neighbours share a neighbour, fractions (for a 4-cycle, halves that still count
+    every robot's readings once) where the Metropolis average would count them at
+    fractions that shrink every round.
+
+    Measured (seeds 0-3, L = 3, observer noise on both sides): on the paper settings,
+    where every robot measures every target, target errors 1.11-1.15x and traces
+    1.05-1.16x the centralized filter's (averaged: 1.23-1.25x and 1.53-1.89x), target
+    NEES that of the centralized filter (1.38 and 1.80 against 1.28 and 1.81 on paper-n4m5
+    and paper-n6m5). On team-n20m20-range (seeds 0-2) robot errors 1.75x -> 1.57x but
+    target errors 2.2x -> 2.6x: one set of coefficients serves every target, and where
+    robots measure different targets the most readings are not the best spread of them
+    over the targets (per-target coefficients would need per-target weights)."""
+    from scipy.optimize import linprog
+
+    me = next(iter(raw.weights))
+    columns = [states[0], raw]
+    for state in states[1:]:
+        mine = state.weights.get(me, 0.0)
+        weights = {j: v for j, v in state.weights.items() if j != me}
+        if not weights:  # it holds only this robot's readings
+            continue
+        columns.append(
+            InformationState(
+                **{
+                    name: getattr(state, name) - mine * getattr(raw, name)
+                    if name.startswith("novel")
+                    else getattr(state, name)
+                    for name in InformationState.ARRAYS
+                },
+                weights=weights,
+                robots=state.robots,
+                targets=state.targets,
+                observed=state.observed,
+            )
+        )
+    robots = sorted(set().union(*(col.weights for col in columns)))
+    counts = np.array([[col.weights.get(j, 0.0) for col in columns] for j in robots])
+    solution = linprog(
+        -counts.sum(axis=0),
+        A_ub=counts,
+        b_ub=np.ones(len(robots)),
+        bounds=(0.0, None),
+        method="highs",
+    )
+    return columns, solution.x
+
+
+def _prior_average(own: InformationState, states: list, w: np.ndarray, priors: str) -> dict:
+    """The prior pairs' average (see :func:`average`) over ``states`` (this robot's first)
+    with the Metropolis weights ``w``."""
+    arrays = {}
     on = [_targets_on(s, own.targets) for s in states]
     holds = np.stack([h for _, h in on])  # (K, M)
-    for name in ("novel_targets", "novel_targets_vector"):
-        arrays[name] = np.tensordot(c, np.stack([t[name] for t, _ in on]), axes=1)
     targets = np.repeat(w[:, None], len(own.targets), axis=1)
     if priors in ("information", "determinant"):
         targets = targets * np.stack([np.einsum("mii->m", t["prior_targets"]) for t, _ in on])
@@ -494,20 +590,12 @@ def average(
                 robots, np.stack([getattr(s, name) for s in states]), axes=1
             )
     else:  # neighbour by neighbour, with running weights
-        omega, vector, held = own.prior_robots, own.prior_robots_vector, w_self
-        for (state, _), wk in zip(received, w_others, strict=True):
+        omega, vector, held = own.prior_robots, own.prior_robots_vector, w[0]
+        for state, wk in zip(states[1:], w[1:], strict=True):
             omega, vector = _replace_marginal(omega, vector, own.robots, state, (held, wk), priors)
             held += wk
         arrays["prior_robots"], arrays["prior_robots_vector"] = omega, vector
-    weights: dict[int, float] = {}
-    observed: dict[int, tuple[int, ...]] = {}
-    for wk, s in zip(c, states, strict=True):
-        for robot, value in s.weights.items():
-            weights[robot] = weights.get(robot, 0.0) + wk * value
-        observed.update(s.observed)
-    return InformationState(
-        **arrays, weights=weights, robots=own.robots, targets=own.targets, observed=observed
-    )
+    return arrays
 
 
 def _raw(state: InformationState) -> bool:

@@ -77,6 +77,7 @@ class RobotNode:
         # Consensus estimation: this step's information state, the robots heard in the
         # last round (the Metropolis weights' degree) and the GPS screen of its update.
         self.state: consensus.InformationState | None = None
+        self.raw: consensus.InformationState | None = None  # the pass's own readings alone
         self.degree = 0
         self.screened = None
         self.first_pass: tuple[Belief, list[Consensus]] | None = None  # the target pass's
@@ -425,6 +426,7 @@ class RobotNode:
             [self.targets[k] for k in seen],
             fix,
         )
+        self.raw = self.state
         self.estimate_ms = 1e3 * (time.perf_counter() - start)
 
     def _consensus_round(self, round_: int) -> None:
@@ -441,6 +443,7 @@ class RobotNode:
             self.state = consensus.target_pass(
                 self.robot, self.state, self.first_pass[0], self._measurements(), self.model
             )
+            self.raw = self.state
         s = self.state
         self.unsent.append(
             Consensus(
@@ -476,7 +479,8 @@ class RobotNode:
         ]
         self.degree = len(received)
         priors = self.scenario.team.consensus_priors
-        self.state = consensus.average(self.state, received, self.degree, priors)
+        raw = self.raw if self.scenario.team.consensus_novel == "packed" else None
+        self.state = consensus.average(self.state, received, self.degree, priors, raw)
         self.last_heard, self.heard = self.heard, []
 
     def _estimate(self) -> Report:
