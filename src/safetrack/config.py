@@ -299,8 +299,9 @@ class TeamConfig(Strict):
     consensus_priors: Literal["information", "metropolis", "determinant"] = "information"
     # The novel pairs after the first round (which sums them): the Metropolis average, or
     # packed: each neighbour's pairs without this robot's own readings, combined to count
-    # the most readings at most once (needs the whole team in every belief: no horizon).
-    consensus_novel: Literal["average", "packed"] = "average"
+    # the most readings at most once, each target its own way (needs the whole team in
+    # every belief: no horizon). None: packed without a horizon, average with one.
+    consensus_novel: Literal["average", "packed"] | None = None
     # consensus: a robot keeps in its belief (and sends) only the robots and targets
     # within this many metres of its estimate; None = the whole team. At least
     # safety_radius + safety.comm_range.
@@ -315,6 +316,14 @@ class TeamConfig(Strict):
     planning: Literal["replicated", "sequential", "parallel"] = "replicated"
     max_hops: Annotated[int, Field(ge=1)] | None = None  # relay sub-rounds; None = N - 1
     step_timeout: PositiveFloat = 2.0  # s of wall time a robot may take to answer (zenoh)
+
+    @property
+    def novel(self) -> str:
+        """The consensus novel pairs' combination used: ``consensus_novel``, or packed
+        where every robot holds the whole team and average with a horizon."""
+        if self.consensus_novel is not None:
+            return self.consensus_novel
+        return "packed" if self.horizon is None else "average"
 
 
 class NetworkConfig(Strict):
@@ -770,13 +779,11 @@ def check_team(scenario: Scenario, n: int, fail) -> None:
     team, comm = scenario.team, scenario.safety.comm_range
     if team.consensus_target_pass and team.estimation != "consensus":
         fail("team.consensus_target_pass: a pass of consensus; needs team.estimation consensus")
-    if team.consensus_novel == "packed" and (
-        team.estimation != "consensus" or team.horizon is not None
-    ):
+    if team.consensus_novel == "packed" and team.horizon is not None:
         fail(
             "team.consensus_novel: packed subtracts a robot's own readings from its "
             "neighbours' pairs, exact only when every robot holds the whole team; needs "
-            "team.estimation consensus and team.horizon null"
+            "team.horizon null"
         )
     if team.estimation == "consensus" and team.horizon is not None:
         # The robots that link the filter's neighbourhood to the rest of the team lie up

@@ -124,6 +124,7 @@ def consensus_record() -> Consensus:
         weight_robots=[0, 1],
         weights=[0.5, 0.25],
         observed=[[0, 5], []],
+        target_weights=np.array([[0.5, 0.0, 1.0], [0.25, 0.25, 0.0]]),
     )
 
 

@@ -301,8 +301,16 @@ def test_rounds_on_a_chain_never_count_a_reading_twice():
 
 def packed_rounds(states: list, edges, rounds: int, packed: bool = True) -> list:
     """``rounds`` packed consensus rounds on the graph of ``edges`` (the raw states are
-    the first ones; ``packed=False``: averaged)."""
+    the first ones, with per-target weights as the node gives them; ``packed=False``:
+    averaged)."""
     n = len(states)
+    if packed:
+        states = [
+            dataclasses.replace(
+                s, target_weights={i: np.ones(len(s.targets))}, observed={i: s.targets}
+            )
+            for i, s in enumerate(states)
+        ]
     neighbours = {i: sorted({j for e in edges for j in e if i in e} - {i}) for i in range(n)}
     raw, degrees = states, [len(neighbours[i]) for i in range(n)]
     for _ in range(rounds):
@@ -381,6 +389,7 @@ def test_consensus_run_on_team_n20m20_range_is_consistent_safe_and_local():
     scenario = load_scenario("team-n20m20-range")
     assert (scenario.team.estimation, scenario.team.planning) == ("consensus", "parallel")
     result = run_team(scenario)
+    assert result.team["consensus_novel"] == "packed"  # (every belief holds the whole team)
     metrics, network = result.metrics[1:], result.network[1:]
     assert min(m["lambda2_true"] for m in metrics) > 0
     assert min(m["min_dist_true"] for m in metrics) > scenario.safety.d_min - 0.5
@@ -393,11 +402,12 @@ def test_consensus_run_on_team_n20m20_range_is_consistent_safe_and_local():
 
 
 def test_consensus_at_ten_rounds_keeps_the_team_connected_while_robots_recover():
-    """team-n20m20-range at L = 10, first 5 steps: at step 4 a robot recovers on its
-    nominal graph (its pessimistic one is disconnected) while its neighbours plan on their
-    pessimistic ones; the links its own budget keeps stay within r_c minus their margin,
-    and the true team stays connected (without that cap both its links broke)."""
-    result = run_team(n20(5, consensus_rounds=10))
+    """team-n20m20-range at L = 10 with averaged novel pairs (the beliefs in which the case
+    arises), first 5 steps: at step 4 a robot recovers on its nominal graph (its
+    pessimistic one is disconnected) while its neighbours plan on their pessimistic ones;
+    the links its own budget keeps stay within r_c minus their margin, and the true team
+    stays connected (without that cap both its links broke)."""
+    result = run_team(n20(5, consensus_rounds=10, consensus_novel="average"))
     assert min(m["lambda2_true"] for m in result.metrics[1:]) > 1e-9
     assert any(m["qp_mode"] == "nominal" for m in result.metrics[1:])
 
@@ -528,6 +538,7 @@ def test_with_a_horizon_a_robot_holds_only_what_is_near_and_stays_consistent():
     scenario = scale_scenario(36, 8, "consensus")
     local = scenario.model_copy(update={"team": scenario.team.model_copy(update={"horizon": 30.0})})
     result = run_team(local)
+    assert result.team["consensus_novel"] == "average"  # (the beliefs hold different bodies)
     beliefs = result.team["arrays"]["beliefs_robots"]  # (T+1, N, N, 2)
     for t in range(2, 9):  # (step 0's estimates, from the prior, move a lot in step 1)
         held = ~np.isnan(beliefs[t, :, :, 0])

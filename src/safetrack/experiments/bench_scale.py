@@ -260,7 +260,7 @@ CONSENSUS_VARIANTS = (
     ("+observer noise", True, {}),
     ("+obs., 2nd pass", True, {"consensus_target_pass": True}),
     ("+obs., det. CI", True, {"consensus_priors": "determinant"}),
-    ("+obs., packed", True, {"consensus_novel": "packed"}),
+    ("+obs., averaged", True, {"consensus_novel": "average"}),
 )
 
 
@@ -271,7 +271,8 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
     ``model.observer_uncertainty`` (both sides the same filter), and with that and
     ``team.consensus_target_pass``, with the prior weights of optimal covariance
     intersection (``team.consensus_priors: determinant``), and with the novel pairs
-    packed (``team.consensus_novel: packed``): mean NEES per dimension from
+    averaged instead of packed (``team.consensus_novel: average``): mean NEES per
+    dimension from
     step 5, squared errors and traces as ratios to the centralized run's, and (with a
     sensing range) the squared error of the targets within it of each robot, which its
     plan acts on; messages and bytes per robot per step against flood."""

@@ -71,6 +71,11 @@ def team_summary(result: RunResult) -> dict:
         "transport": result.team["transport"],
         "estimation": result.team["estimation"],
         "planning": result.team["planning"],
+        **(
+            {"consensus_novel": result.team["consensus_novel"]}
+            if "consensus_novel" in result.team
+            else {}
+        ),
         "faults": result.team["faults"],
         "messages_delivered": total("messages_delivered"),
         "messages_dropped": total("messages_dropped"),

@@ -85,6 +85,9 @@ class InformationState:
     robots: tuple[int, ...] = ()  # the robots of the robot block, in state order
     targets: tuple[int, ...] = ()  # the targets, in state order
     observed: dict[int, tuple[int, ...]] = field(default_factory=dict)
+    # ``team.consensus_novel: packed``: robot -> (M,) the weight its readings of each
+    # target have (the packing chooses each target's own coefficients); else None.
+    target_weights: dict[int, np.ndarray] | None = None
 
     ARRAYS = (
         "prior_robots",
@@ -450,28 +453,36 @@ def average(
     # own robot's readings, their sum (each reading once: the neighbourhood's readings
     # exactly); after it, packed where every state holds the same bodies, else the
     # Metropolis average.
+    observed: dict[int, tuple[int, ...]] = {}
+    for s in states:
+        observed.update(s.observed)
+    per_target = None
     if all(_raw(s) for s in states):
         sources, c = states, np.ones_like(w)
     elif raw is not None and all(
         s.robots == own.robots and s.targets == own.targets for s in states
     ):
-        sources, c = _packed(states, raw)
+        sources, c, per_target = _packed(states, raw, observed)
     else:
         sources, c = states, w
-    arrays, weights = _novel_combination(own, sources, c)
+    arrays, weights, target_weights = _novel_combination(own, sources, c, per_target)
     arrays.update(_prior_average(own, states, w, priors))
-    observed: dict[int, tuple[int, ...]] = {}
-    for s in states:
-        observed.update(s.observed)
     return InformationState(
-        **arrays, weights=weights, robots=own.robots, targets=own.targets, observed=observed
+        **arrays,
+        weights=weights,
+        robots=own.robots,
+        targets=own.targets,
+        observed=observed,
+        target_weights=target_weights,
     )
 
 
-def _novel_combination(own: InformationState, sources: list, c: np.ndarray):
+def _novel_combination(own: InformationState, sources: list, c: np.ndarray, per_target=None):
     """The novel pairs sum_k c_k (those of ``sources``) on ``own``'s bodies (a source's
     robot pair marginalised to the robots both hold, its target pairs zero where it lacks
-    a target), and the weight each robot's readings then have."""
+    a target; ``per_target`` (K, M): the target pairs' own coefficients, else c), the
+    weight each robot's readings then have, and per target (where the sources carry
+    them, else None)."""
     novel = np.zeros_like(own.novel_robots)
     novel_vector = np.zeros_like(own.novel_robots_vector)
     fixes, fixes_vector = np.zeros_like(own.novel_fixes), np.zeros_like(own.novel_fixes_vector)
@@ -493,16 +504,25 @@ def _novel_combination(own: InformationState, sources: list, c: np.ndarray):
         "novel_fixes_vector": fixes_vector,
     }
     on = [_targets_on(s, own.targets)[0] for s in sources]
+    per_target = (
+        np.repeat(c[:, None], len(own.targets), axis=1) if per_target is None else per_target
+    )
     for name in ("novel_targets", "novel_targets_vector"):
-        arrays[name] = np.tensordot(c, np.stack([t[name] for t in on]), axes=1)
+        arrays[name] = np.einsum("km,km...->m...", per_target, np.stack([t[name] for t in on]))
     weights: dict[int, float] = {}
     for state, ck in zip(sources, c, strict=True):
         for robot, value in state.weights.items():
             weights[robot] = weights.get(robot, 0.0) + ck * value
-    return arrays, weights
+    target_weights = None
+    if all(state.target_weights is not None for state in sources):
+        target_weights = {}
+        for state, ck in zip(sources, per_target, strict=True):
+            for robot, value in state.target_weights.items():
+                target_weights[robot] = target_weights.get(robot, 0.0) + ck * value
+    return arrays, weights, target_weights
 
 
-def _packed(states: list, raw: InformationState) -> tuple[list, np.ndarray]:
+def _packed(states: list, raw: InformationState, observed: dict) -> tuple:
     """Novel pairs to combine, and their coefficients, that count the most readings, none
     more than once: this robot's state, its own readings alone (``raw``), and each
     neighbour's state without this robot's readings (it knows their exact weight there:
@@ -514,14 +534,19 @@ def _packed(states: list, raw: InformationState) -> tuple[list, np.ndarray]:
     every robot's readings once) where the Metropolis average would count them at
     fractions that shrink every round.
 
-    Measured (seeds 0-3, L = 3, observer noise on both sides): on the paper settings,
-    where every robot measures every target, target errors 1.11-1.15x and traces
-    1.05-1.16x the centralized filter's (averaged: 1.23-1.25x and 1.53-1.89x), target
-    NEES that of the centralized filter (1.38 and 1.80 against 1.28 and 1.81 on paper-n4m5
-    and paper-n6m5). On team-n20m20-range (seeds 0-2) robot errors 1.75x -> 1.57x but
-    target errors 2.2x -> 2.6x: one set of coefficients serves every target, and where
-    robots measure different targets the most readings are not the best spread of them
-    over the targets (per-target coefficients would need per-target weights)."""
+    The target pairs take their own coefficients, target by target
+    (:func:`_packed_targets`, carried as per-target weights): one set for all would
+    spend them on the most readings rather than on every target's (measured: target
+    errors 2.2x -> 2.6x on team-n20m20-range, against 2.0x with per-target ones).
+
+    Measured (L = 3, observer noise on both sides, against the Metropolis average): on
+    the paper settings (seeds 0-3), where every robot measures every target, target
+    errors 1.23-1.25x -> 1.11-1.17x and traces 1.53-1.89x -> 1.05-1.17x the centralized
+    filter's, target NEES the centralized filter's own (1.38 and 1.81 against 1.28 and
+    1.81 on paper-n4m5 and paper-n6m5); on team-n20m20-range (seeds 0-2) errors robots
+    1.75x -> 1.52x, targets 2.2x -> 2.0x, traces 2.6x -> 2.2x and 5.1x -> 4.3x, and at
+    L = 10 (seed 0) errors 1.00x, traces 1.05-1.09x. It costs two small linear programs
+    per round: a robot's estimate there 4.0 -> 13.6 ms per step."""
     from scipy.optimize import linprog
 
     me = next(iter(raw.weights))
@@ -531,18 +556,24 @@ def _packed(states: list, raw: InformationState) -> tuple[list, np.ndarray]:
         weights = {j: v for j, v in state.weights.items() if j != me}
         if not weights:  # it holds only this robot's readings
             continue
+        arrays = {name: getattr(state, name) for name in InformationState.ARRAYS}
+        for name in ("novel_robots", "novel_robots_vector", "novel_fixes", "novel_fixes_vector"):
+            arrays[name] = arrays[name] - mine * getattr(raw, name)
+        target_weights, each = None, np.full(len(state.targets), mine)
+        if state.target_weights is not None:
+            each = state.target_weights.get(me, np.zeros(len(state.targets)))
+            target_weights = {j: v for j, v in state.target_weights.items() if j != me}
+        for name in ("novel_targets", "novel_targets_vector"):
+            shape = (-1,) + (1,) * (arrays[name].ndim - 1)
+            arrays[name] = arrays[name] - each.reshape(shape) * getattr(raw, name)
         columns.append(
             InformationState(
-                **{
-                    name: getattr(state, name) - mine * getattr(raw, name)
-                    if name.startswith("novel")
-                    else getattr(state, name)
-                    for name in InformationState.ARRAYS
-                },
+                **arrays,
                 weights=weights,
                 robots=state.robots,
                 targets=state.targets,
                 observed=state.observed,
+                target_weights=target_weights,
             )
         )
     robots = sorted(set().union(*(col.weights for col in columns)))
@@ -554,7 +585,43 @@ def _packed(states: list, raw: InformationState) -> tuple[list, np.ndarray]:
         bounds=(0.0, None),
         method="highs",
     )
-    return columns, solution.x
+    per_target = None
+    if all(col.target_weights is not None for col in columns):
+        per_target = _packed_targets(columns, observed)
+    return columns, solution.x, per_target
+
+
+def _packed_targets(columns: list, observed: dict) -> np.ndarray:
+    """Each target's own coefficients (K, M) of the packing (one linear program, block by
+    block): the most weight on the readings of the robots that measured it, none above 1.
+    A column that holds none of a target's readings gets 0 there."""
+    from scipy.optimize import linprog
+
+    k_count, m_count = len(columns), len(columns[0].targets)
+    targets = columns[0].targets
+    rows, value = [], np.zeros((k_count, m_count))
+    for m, t in enumerate(targets):
+        for j, ids in observed.items():
+            if t not in ids:
+                continue
+            row = np.zeros((k_count, m_count))
+            row[:, m] = [
+                0.0 if col.target_weights.get(j) is None else col.target_weights[j][m]
+                for col in columns
+            ]
+            if row.any():
+                rows.append(row.ravel())
+                value += row
+    if not rows:
+        return np.zeros((k_count, m_count))
+    solution = linprog(
+        -value.ravel(),
+        A_ub=np.array(rows),
+        b_ub=np.ones(len(rows)),
+        bounds=(0.0, None),
+        method="highs",
+    )
+    return np.where(value > 0, solution.x.reshape(k_count, m_count), 0.0)
 
 
 def _prior_average(own: InformationState, states: list, w: np.ndarray, priors: str) -> dict:
@@ -611,10 +678,14 @@ def target_omegas(state: InformationState) -> np.ndarray:
     A target no robot measured has a zero novel pair: the team's omega."""
     team = 1.0 / max(state.weights.values())
     heaviest = dict.fromkeys(state.targets, 0.0)
+    index = {t: m for m, t in enumerate(state.targets)}
     for robot, ids in state.observed.items():
-        w = state.weights.get(robot, 0.0)
         for t in ids:
             if t in heaviest:
+                if state.target_weights is None:
+                    w = state.weights.get(robot, 0.0)
+                else:  # (packed: each target's own)
+                    w = state.target_weights.get(robot, np.zeros(len(index)))[index[t]]
                 heaviest[t] = max(heaviest[t], w)
     return np.array([1.0 / w if w > 0 else team for w in heaviest.values()])
 

@@ -183,6 +183,8 @@ def run_team(
                 progress(t)
     extras = getattr(world.robots, "metrics", lambda: {})()
     modes = {"estimation": scenario.team.estimation, "planning": planning_used(scenario)[0]}
+    if scenario.team.estimation == "consensus":
+        modes["consensus_novel"] = scenario.team.novel
     return history.result(scenario, extras, faults, scenario.team.transport, posterior0, modes)
 
 

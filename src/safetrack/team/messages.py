@@ -25,8 +25,10 @@ Between the robots (carried by the radio, counted in network.csv):
   information block and 2-vector per robot of its block), and the
   weight of each robot's novel information (``weight_robots``, ``weights``) and the
   targets that robot's readings measured (``observed``, ids; a target's novel pair is
-  counted with the largest weight among them, see :func:`consensus.target_omegas`). Matrices
-  and vectors are arrays (below).
+  counted with the largest weight among them, see :func:`consensus.target_omegas`), and
+  with ``team.consensus_novel: packed`` that weight target by target
+  (``target_weights``, one row per ``weight_robots`` entry, one column per target; no
+  rows otherwise). Matrices and vectors are arrays (below).
 
 An array is a map ``{"dtype": "<f8", "shape": [...], "data": <bytes>}``: little-endian
 IEEE doubles in C order; with ``"symmetric": true`` (the information matrices) ``data``
@@ -72,7 +74,7 @@ from safetrack.errors import SafetrackError
 
 # 2: Report carries the GPS screen (reference 8); 3: Consensus, Turn, arrays (7.4);
 # 4: sparse symmetric arrays
-VERSION = 6
+VERSION = 7
 
 
 class MessageError(SafetrackError):
@@ -130,6 +132,9 @@ class Consensus:
     weight_robots: list[int]
     weights: list[float]
     observed: list[list[int]]  # per weight_robots entry: the target ids its readings saw
+    # ``team.consensus_novel: packed``: per weight_robots entry, the weight its readings
+    # of each target have (K, M); (0, M) otherwise
+    target_weights: np.ndarray
 
 
 # -- world <-> node ----------------------------------------------------------------------

@@ -16,6 +16,7 @@ of a Gaussian).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -426,8 +427,17 @@ class RobotNode:
             [self.targets[k] for k in seen],
             fix,
         )
-        self.raw = self.state
+        self._start_pass()
         self.estimate_ms = 1e3 * (time.perf_counter() - start)
+
+    def _start_pass(self) -> None:
+        """The state a pass of rounds starts from is the robot's own readings alone: kept
+        (``team.consensus_novel: packed`` subtracts it from the neighbours' states), with
+        its readings' weight 1 on every target."""
+        if self.scenario.team.novel == "packed":
+            ones = np.ones(len(self.state.targets))
+            self.state = dataclasses.replace(self.state, target_weights={self.robot: ones})
+        self.raw = self.state
 
     def _consensus_round(self, round_: int) -> None:
         """Round 1 starts from the local update, later rounds from the average of what
@@ -443,7 +453,7 @@ class RobotNode:
             self.state = consensus.target_pass(
                 self.robot, self.state, self.first_pass[0], self._measurements(), self.model
             )
-            self.raw = self.state
+            self._start_pass()
         s = self.state
         self.unsent.append(
             Consensus(
@@ -457,6 +467,11 @@ class RobotNode:
                 weight_robots=sorted(s.weights),
                 weights=[s.weights[r] for r in sorted(s.weights)],
                 observed=[list(s.observed.get(r, ())) for r in sorted(s.weights)],
+                target_weights=np.array(
+                    [s.target_weights[r] for r in sorted(s.weights)]
+                    if s.target_weights is not None
+                    else np.zeros((0, len(s.targets)))
+                ).reshape(-1, len(s.targets)),
             )
         )
         self.estimate_ms += 1e3 * (time.perf_counter() - start)
@@ -472,6 +487,9 @@ class RobotNode:
                     observed={
                         o: tuple(ids) for o, ids in zip(r.weight_robots, r.observed, strict=True)
                     },
+                    target_weights=dict(zip(r.weight_robots, r.target_weights, strict=True))
+                    if len(r.target_weights)
+                    else None,
                 ),
                 r.degree,
             )
@@ -479,7 +497,7 @@ class RobotNode:
         ]
         self.degree = len(received)
         priors = self.scenario.team.consensus_priors
-        raw = self.raw if self.scenario.team.consensus_novel == "packed" else None
+        raw = self.raw if self.scenario.team.novel == "packed" else None
         self.state = consensus.average(self.state, received, self.degree, priors, raw)
         self.last_heard, self.heard = self.heard, []
 
