@@ -381,6 +381,23 @@ def test_packed_consensus_on_the_paper_settings_is_about_the_centralized_filter(
         assert np.mean(nees) < 0.3, (name, nees)
 
 
+def test_consensus_survives_a_robot_death_with_packed_pairs():
+    """team-n6m5-relay (10 % loss, robot 3 killed at step 25) under consensus with packed
+    novel pairs: the survivors marginalise it out and go on with five, every belief stays
+    finite, the robots' own consistent (mean NEES per dimension <= 1.5 after the death),
+    and the true team connected."""
+    scenario = load_scenario("team-n6m5-relay", steps=32)
+    data = scenario.model_dump(mode="json")
+    data["team"].update(estimation="consensus", planning="sequential")
+    result = run_team(Scenario.model_validate(data))
+    assert result.team["consensus_novel"] == "packed"
+    assert result.network[-1]["live_robots"] == 5
+    after = result.metrics[26:]
+    assert all(np.isfinite(m["trace_robots"]) and np.isfinite(m["trace_targets"]) for m in after)
+    assert np.mean([m["nees_robots"] for m in after]) <= 1.5
+    assert min(m["lambda2_true"] for m in after) > 0
+
+
 def test_consensus_run_on_team_n20m20_range_is_consistent_safe_and_local():
     """The built-in scale scenario as shipped (consensus, L = 3, parallel, memory): the true
     team connected and apart at every step from step 1, every robot's belief consistent

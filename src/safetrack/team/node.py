@@ -496,6 +496,12 @@ class RobotNode:
             for r in sorted(self.heard, key=lambda r: r.origin)  # canonical order
         ]
         self.degree = len(received)
+        if any(
+            s.robots != self.state.robots or s.targets != self.state.targets for s, _ in received
+        ):
+            # (a robot lost mid-pass) a pair marginalised to the bodies both hold is no
+            # longer a sum of the robots' own pairs: no subtracting for the rest of it
+            self.raw = None
         priors = self.scenario.team.consensus_priors
         raw = self.raw if self.scenario.team.novel == "packed" else None
         self.state = consensus.average(self.state, received, self.degree, priors, raw)
