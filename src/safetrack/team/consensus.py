@@ -535,7 +535,7 @@ def _packed(states: list, raw: InformationState, observed: dict) -> tuple:
     fractions that shrink every round.
 
     The target pairs take their own coefficients, target by target
-    (:func:`_packed_targets`, carried as per-target weights): one set for all would
+    (:func:`_packing`, carried as per-target weights): one set for all would
     spend them on the most readings rather than on every target's (measured: target
     errors 2.2x -> 2.6x on team-n20m20-range, against 2.0x with per-target ones).
 
@@ -545,10 +545,8 @@ def _packed(states: list, raw: InformationState, observed: dict) -> tuple:
     filter's, target NEES the centralized filter's own (1.38 and 1.81 against 1.28 and
     1.81 on paper-n4m5 and paper-n6m5); on team-n20m20-range (seeds 0-2) errors robots
     1.75x -> 1.52x, targets 2.2x -> 2.0x, traces 2.6x -> 2.2x and 5.1x -> 4.3x, and at
-    L = 10 (seed 0) errors 1.00x, traces 1.05-1.09x. It costs two small linear programs
-    per round: a robot's estimate there 4.0 -> 13.6 ms per step."""
-    from scipy.optimize import linprog
-
+    L = 10 (seed 0) errors 1.00x, traces 1.05-1.09x. It costs a small linear program per
+    round (the robot block's and every target's in one)."""
     me = next(iter(raw.weights))
     columns = [states[0], raw]
     for state in states[1:]:
@@ -578,50 +576,50 @@ def _packed(states: list, raw: InformationState, observed: dict) -> tuple:
         )
     robots = sorted(set().union(*(col.weights for col in columns)))
     counts = np.array([[col.weights.get(j, 0.0) for col in columns] for j in robots])
-    solution = linprog(
-        -counts.sum(axis=0),
-        A_ub=counts,
-        b_ub=np.ones(len(robots)),
-        bounds=(0.0, None),
-        method="highs",
-    )
-    per_target = None
-    if all(col.target_weights is not None for col in columns):
-        per_target = _packed_targets(columns, observed)
-    return columns, solution.x, per_target
+    if not all(col.target_weights is not None for col in columns):
+        return columns, _packing(counts, np.zeros((0, 0)))[0], None
+    x, per_target = _packing(counts, _target_counts(columns, observed))
+    return columns, x, per_target
 
 
-def _packed_targets(columns: list, observed: dict) -> np.ndarray:
-    """Each target's own coefficients (K, M) of the packing (one linear program, block by
-    block): the most weight on the readings of the robots that measured it, none above 1.
-    A column that holds none of a target's readings gets 0 there."""
+def _target_counts(columns: list, observed: dict) -> np.ndarray:
+    """(J, K, M): the weight each column gives the readings of target m by robot j, zero
+    where robot j did not measure target m."""
+    k_count, targets = len(columns), columns[0].targets
+    robots = sorted(observed)
+    counts = np.zeros((len(robots), k_count, len(targets)))
+    for a, j in enumerate(robots):
+        for k, col in enumerate(columns):
+            if j in col.target_weights:
+                counts[a, k] = col.target_weights[j]
+        seen = set(observed[j])
+        counts[a][:, [t not in seen for t in targets]] = 0.0
+    return counts
+
+
+def _packing(counts: np.ndarray, target_counts: np.ndarray) -> tuple:
+    """The packing's coefficients, one linear program (HiGHS) with a block for the robot
+    block and one per target: x (K,) maximises sum_j c_j with c = counts x <= 1 (counts
+    (J, K): column k's weight of robot j's readings), and each target's column m of
+    X (K, M) maximises sum_j c_jm with c_jm = sum_k target_counts[j, k, m] X_km <= 1. A
+    column that holds none of a target's readings gets 0 there."""
     from scipy.optimize import linprog
 
-    k_count, m_count = len(columns), len(columns[0].targets)
-    targets = columns[0].targets
-    rows, value = [], np.zeros((k_count, m_count))
-    for m, t in enumerate(targets):
-        for j, ids in observed.items():
-            if t not in ids:
-                continue
-            row = np.zeros((k_count, m_count))
-            row[:, m] = [
-                0.0 if col.target_weights.get(j) is None else col.target_weights[j][m]
-                for col in columns
-            ]
-            if row.any():
-                rows.append(row.ravel())
-                value += row
-    if not rows:
-        return np.zeros((k_count, m_count))
+    k_count = counts.shape[1]
+    m_count = target_counts.shape[2] if target_counts.size else 0
+    j_idx, m_idx = np.nonzero(target_counts.any(axis=1)) if m_count else ((), ())
+    rows = np.zeros((counts.shape[0] + len(j_idx), k_count * (1 + m_count)))
+    rows[: counts.shape[0], :k_count] = counts
+    for r, (j, m) in enumerate(zip(j_idx, m_idx, strict=True)):  # X_km at k_count (1 + m) + k
+        rows[counts.shape[0] + r, k_count * (1 + m) : k_count * (2 + m)] = target_counts[j, :, m]
     solution = linprog(
-        -value.ravel(),
-        A_ub=np.array(rows),
-        b_ub=np.ones(len(rows)),
-        bounds=(0.0, None),
-        method="highs",
+        -rows.sum(axis=0), A_ub=rows, b_ub=np.ones(len(rows)), bounds=(0.0, None), method="highs"
     )
-    return np.where(value > 0, solution.x.reshape(k_count, m_count), 0.0)
+    x = solution.x[:k_count]
+    if not m_count:
+        return x, None
+    per_target = solution.x[k_count:].reshape(m_count, k_count).T
+    return x, np.where(target_counts.any(axis=0) > 0, per_target, 0.0)
 
 
 def _prior_average(own: InformationState, states: list, w: np.ndarray, priors: str) -> dict:
