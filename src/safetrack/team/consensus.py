@@ -441,8 +441,9 @@ def average(
       (:func:`_replace_marginal`).
 
     ``raw`` (``team.consensus_novel: packed``): this robot's own local state of the pass
-    (its readings alone). After the first round, where every state holds the same
-    bodies, the novel pairs are then packed instead of averaged (:func:`_packed`).
+    (its readings alone; every state then carries per-target weights). After the first
+    round, where every state holds the same bodies, the novel pairs are then packed
+    instead of averaged (:func:`_packed`).
     """
     if not received:
         return own
@@ -557,10 +558,8 @@ def _packed(states: list, raw: InformationState, observed: dict) -> tuple:
         arrays = {name: getattr(state, name) for name in InformationState.ARRAYS}
         for name in ("novel_robots", "novel_robots_vector", "novel_fixes", "novel_fixes_vector"):
             arrays[name] = arrays[name] - mine * getattr(raw, name)
-        target_weights, each = None, np.full(len(state.targets), mine)
-        if state.target_weights is not None:
-            each = state.target_weights.get(me, np.zeros(len(state.targets)))
-            target_weights = {j: v for j, v in state.target_weights.items() if j != me}
+        each = state.target_weights.get(me, np.zeros(len(state.targets)))
+        target_weights = {j: v for j, v in state.target_weights.items() if j != me}
         for name in ("novel_targets", "novel_targets_vector"):
             shape = (-1,) + (1,) * (arrays[name].ndim - 1)
             arrays[name] = arrays[name] - each.reshape(shape) * getattr(raw, name)
@@ -576,8 +575,6 @@ def _packed(states: list, raw: InformationState, observed: dict) -> tuple:
         )
     robots = sorted(set().union(*(col.weights for col in columns)))
     counts = np.array([[col.weights.get(j, 0.0) for col in columns] for j in robots])
-    if not all(col.target_weights is not None for col in columns):
-        return columns, _packing(counts, np.zeros((0, 0)))[0], None
     x, per_target = _packing(counts, _target_counts(columns, observed))
     return columns, x, per_target
 
