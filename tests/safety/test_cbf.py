@@ -129,6 +129,24 @@ def test_shared_links_hold_where_each_robot_counts_on_the_other_following():
             assert u[0, 0] < -0.1 and u[1, 0] > 0.1
 
 
+@pytest.mark.parametrize("first, second", [(9.6, 9.0), (9.6, 8.8), (9.8, 9.0), (9.5, 8.6)])
+def test_a_recovering_robot_keeps_its_links_within_range_minus_margin(first, second):
+    """Recovering on the nominal graph (the pessimistic one lost link 0-1), the plan may
+    stretch link 1-2 while it draws 0 and 1 together; robot 2's share of that link stays
+    within r_c - m_12, where the budget alone (margins 0) lets it reach past 9.4 m."""
+    config = SafetyConfig(margin_sigmas=2.0)
+    positions = np.array([[0.0, 0.0], [first, 0.0], [first + second, 0.0]])
+    cov = 0.1 * np.eye(6)
+    m = margins(cov, config.margin_sigmas, config.margin_cap)
+    result = SafetyFilter(config, U_MAX, shared=True).filter(
+        positions, cov, np.array([[1.0, 0.0], [0.0, 0.0], [1.0, 0.0]]), own=2
+    )
+    assert result.mode is ConnectivityMode.NOMINAL and result.status is QPStatus.SOLVED
+    assert result.u[2, 0] > 0.0  # it still follows its plan, as far as the cap allows
+    share = np.linalg.norm(positions[2] - positions[1] + 2 * result.u[2])
+    assert share <= config.comm_range - m[1, 2] + 1e-6
+
+
 def test_a_safe_desired_input_passes_unchanged():
     safety = SafetyFilter(SafetyConfig(margin_sigmas=0.0), U_MAX)
     positions = np.array([[0.0, 0.0], [5.0, 0.0], [2.5, 4.0]])

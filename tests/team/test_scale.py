@@ -421,12 +421,23 @@ def test_consensus_run_on_team_n20m20_range_is_consistent_safe_and_local():
 def test_consensus_at_ten_rounds_keeps_the_team_connected_while_robots_recover():
     """team-n20m20-range at L = 10 with averaged novel pairs (the beliefs in which the case
     arises), first 5 steps: at step 4 a robot recovers on its nominal graph (its
-    pessimistic one is disconnected) while its neighbours plan on their pessimistic ones;
-    the links its own budget keeps stay within r_c minus their margin, and the true team
-    stays connected (without that cap both its links broke)."""
+    pessimistic one is disconnected) while its neighbours plan on their pessimistic ones,
+    and the true team stays connected. (Both its links broke when its budgets could reach
+    r_c: the cap at r_c - m has its own test in tests/safety/test_cbf.py.)"""
     result = run_team(n20(5, consensus_rounds=10, consensus_novel="average"))
     assert min(m["lambda2_true"] for m in result.metrics[1:]) > 1e-9
     assert any(m["qp_mode"] == "nominal" for m in result.metrics[1:])
+
+
+def test_a_robot_whose_link_shares_cannot_all_hold_keeps_the_team_connected():
+    """team-n20m20-range with the paper's target update at L = 10: at step 4 robot 14's
+    budgets for its links to robots 9 and 19 were both below their lengths, asking for
+    opposite moves; relaxing those rows moved it 0.92 m along one link, and the true team
+    split. Keeping each link no longer than the longer of its budget and now holds it."""
+    data = n20(5, consensus_rounds=10).model_dump(mode="json")
+    data["model"]["observer_uncertainty"] = False
+    result = run_team(Scenario.model_validate(data))
+    assert min(m["lambda2_true"] for m in result.metrics[1:]) > 1e-9
 
 
 def test_every_gps_fix_within_reach_counts_exactly_once():

@@ -402,13 +402,23 @@ class SafetyFilter:
         a, c, names = collide
         a = a.reshape(len(c), n, 2)
         mine = np.abs(a[:, own]).sum(axis=1) > 0
-        u_own, status, slack, active = self._solve(
-            u[own : own + 1], a[mine, own], c[mine], names[mine], norm_rows
-        )
+        rows = (a[mine, own], c[mine], names[mine])
+        u_own, status, slack, active = self._solve(u[own : own + 1], *rows, norm_rows)
+        kept = status is QPStatus.SOLVED
+        if status is QPStatus.RELAXED and np.any(budget < now):
+            # Its shares cannot all hold: two budgets below their links' lengths can ask
+            # for opposite moves (measured: team-n20m20-range, the paper's target update,
+            # L = 10, step 4: relaxed by 0.85 m, and a link broke). It then gives up the
+            # plan's lambda_2 for what it can keep alone: each link no longer than the
+            # longer of its budget and its length now, which u_i = 0 meets (as it does the
+            # collision shares, when safe now). Reported as relaxed: the plan's rows were
+            # infeasible.
+            norm_rows = (*norm_rows[:2], np.maximum(budget, now), norm_rows[3])
+            u_own, status, slack, active = self._solve(u[own : own + 1], *rows, norm_rows)
         u = u.copy()
         u[own] = u_own[0]
         links = tuple(name for name in active if name.startswith("link("))
-        return u, status is QPStatus.SOLVED, links, 0.0 if np.isnan(slack) else slack
+        return u, kept, links, 0.0 if np.isnan(slack) else slack
 
     def _backtrack(self, positions, u, graph_margins, required):
         comm_range = self.config.comm_range
