@@ -63,5 +63,11 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
         ranged = row["scenario"] == "team-n20m20-range"
         assert (row["sq_err_near"] is not None) == ranged
         assert not ranged or 0 < row["sq_err_near"] < row["sq_err_targets"]
+        bound = [row[f"reach_{k}_ratio"] for k in ("sq_err_targets", "trace_targets")]
+        assert all(np.isfinite(bound)) and min(bound) > 0
+        assert f"(reach bound {row['reach_sq_err_robots_ratio']:.2f}x" in printed
+    # One round a step cannot bring a robot the far readings of a 60 m x 60 m team.
+    far = [r for r in by("team_consensus") if r["scenario"] == "team-n20m20-range"]
+    assert all(r["reach_trace_targets_ratio"] > 1.2 for r in far)
     (cold,) = by("cold_plan")
     assert 1e3 * cold["median_wall_s"] > cold["median_startup_ms"] > 0

@@ -117,7 +117,10 @@ def format_scale_rows(rows: list[dict]) -> list[str]:
                 f"{row['central_nees_robots']:.2f} / {row['central_nees_targets']:.2f}); "
                 f"against centralized: sq. error robots {row['sq_err_robots_ratio']:.2f}x "
                 f"targets {row['sq_err_targets_ratio']:.2f}x, trace robots "
-                f"{row['trace_robots_ratio']:.2f}x targets {row['trace_targets_ratio']:.2f}x; "
+                f"{row['trace_robots_ratio']:.2f}x targets {row['trace_targets_ratio']:.2f}x "
+                f"(reach bound {row['reach_sq_err_robots_ratio']:.2f}x "
+                f"{row['reach_sq_err_targets_ratio']:.2f}x, "
+                f"{row['reach_trace_robots_ratio']:.2f}x {row['reach_trace_targets_ratio']:.2f}x); "
                 + (
                     ""
                     if row["sq_err_near"] is None
@@ -275,8 +278,13 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
     dimension from
     step 5, squared errors and traces as ratios to the centralized run's, and (with a
     sensing range) the squared error of the targets within it of each robot, which its
-    plan acts on; messages and bytes per robot per step against flood."""
+    plan acts on; messages and bytes per robot per step against flood. And the reach
+    bound of each run (:mod:`safetrack.experiments.reach`): the same ratios for the
+    centralized filter on only the readings that L rounds a step can bring each robot,
+    on that run's trajectory, against the filter on every reading there: what no scheme
+    of L rounds a step can beat without relaying."""
     from safetrack.config import load_scenario
+    from safetrack.experiments.reach import reach_bound
     from safetrack.sim.loop import run_scenario
     from safetrack.team.launch import run_team
 
@@ -307,6 +315,9 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
                 for key in ("nees_robots", "nees_targets", "sq_err_near"):
                     row["central_" + key] = central[key]
                 row["sq_err_near"] = _near_error(result)
+                bound = reach_bound(result, L, _late_steps(len(result.metrics)))
+                for key in ("sq_err_robots", "sq_err_targets", "trace_robots", "trace_targets"):
+                    row["reach_" + key + "_ratio"] = bound[key + "_ratio"]
                 row["flood_bytes_per_robot"] = flood["bytes_per_robot"]
                 row["flood_messages_per_robot"] = flood["messages_per_robot"]
                 rows.append(row)
