@@ -82,6 +82,11 @@ class ModelConfig(Strict):
     # noise, R + J P_i J^T (the robot-error term the paper's filter drops; false = the
     # paper's filter, overconfident about targets when robots are uncertain).
     observer_uncertainty: bool = False
+    # With observer_uncertainty: independent takes the robots' position errors as
+    # independent across readings; bounded scales each reading's observer term by the
+    # number of robots reading that target, consistent whatever their errors'
+    # correlation (they are correlated: the robots localise each other).
+    observer_correlation: Literal["independent", "bounded"] = "independent"
     # Iterated EKF: re-linearise this many times at the running posterior mean (1 = EKF).
     ekf_iterations: Annotated[int, Field(ge=1, le=100)] = 20
 
@@ -731,6 +736,13 @@ def check_scenario(scenario: Scenario, where: str) -> None:
         fail(
             "model.observer_uncertainty: a term of the decoupled target update; the joint "
             "estimator carries the robot-target correlations itself"
+        )
+    if scenario.model.observer_correlation != "independent" and not (
+        scenario.model.observer_uncertainty
+    ):
+        fail(
+            "model.observer_correlation: a form of the observer term; it needs "
+            "model.observer_uncertainty: true"
         )
     check_team(scenario, n, fail)
     check_gps(scenario, n, fail)

@@ -13,6 +13,7 @@ from safetrack.estimation.ekf import (
     DecoupledEKF,
     compressed,
     joseph_update,
+    likely_readers,
     update_robots,
     update_targets,
 )
@@ -231,6 +232,51 @@ def test_observer_uncertainty_makes_the_target_filter_consistent():
     assert late[False]["nees_targets"] > 2.5
     assert 0.5 < late[True]["nees_targets"] < 1.5
     assert late[True]["sq_err_targets"] < 1.1 * late[False]["sq_err_targets"]
+
+
+def test_bounded_observer_correlation_stays_consistent_when_robot_errors_are_shared():
+    """Six robots around five targets, their position estimates off by one common error
+    (a team that localises itself by relative readings shares such an error): taking the
+    errors as independent counts it six times over (NEES per dimension near 3); the
+    bound, each reading's observer term times the number of its target's readers, keeps
+    the target posterior consistent (NEES at most 1) for every correlation."""
+    angles = np.linspace(0, 2 * np.pi, 6, endpoint=False)
+    robots = 8.0 * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    shared, own = 0.5, 0.05  # common and per-robot position variances, m^2
+    observer_cov = np.tile((shared + own) * np.eye(2), (6, 1, 1))
+    nees = {}
+    for correlation in ("independent", "bounded"):
+        config = ModelConfig(observer_uncertainty=True, observer_correlation=correlation)
+        model = SystemModel.from_config(config)
+        rng = np.random.default_rng(3)
+        values = []
+        for _ in range(300):
+            truth = rng.uniform(-2, 2, (5, 2))
+            z = draw_measurements(model, robots, truth, rng)
+            error = math.sqrt(shared) * rng.standard_normal(2)
+            estimates = robots + error + math.sqrt(own) * rng.standard_normal((6, 2))
+            prior = truth + 2.0 * rng.standard_normal(truth.shape)
+            cov = np.tile(4.0 * np.eye(2), (5, 1, 1))
+            x, P = update_targets(prior, cov, estimates, z, model, observer_cov)
+            e = x - truth
+            values.append(np.einsum("mi,mi->m", e, np.linalg.solve(P, e[..., None])[..., 0]))
+        nees[correlation] = float(np.mean(values)) / 2
+    assert nees["independent"] > 2.0
+    assert 0.5 < nees["bounded"] <= 1.1
+
+
+def test_likely_readers_count_the_robots_that_may_see_a_target():
+    """Without a sensing range every robot reads every target; with one, the robots
+    within it of the target's estimate, plus three standard deviations of the pair's
+    estimates; never fewer than one."""
+    robots = np.array([[0.0, 0.0], [10.0, 0.0], [13.0, 0.0]])
+    targets = np.array([[0.0, 0.0], [0.0, 11.5], [100.0, 0.0]])
+    sharp = Belief(robots, 1e-6 * np.eye(6), targets, np.tile(1e-6 * np.eye(2), (3, 1, 1)))
+    np.testing.assert_array_equal(likely_readers(sharp, None), [3, 3, 3])
+    np.testing.assert_array_equal(likely_readers(sharp, 12.0), [2, 1, 1])
+    vague = Belief(robots, 0.25 * np.eye(6), targets, np.tile(0.25 * np.eye(2), (3, 1, 1)))
+    # 12 + 3 sqrt(0.5) = 14.1 m: robot 2 (13 m) may see target 0, robot 1 (15.2 m) not 1
+    np.testing.assert_array_equal(likely_readers(vague, 12.0), [3, 1, 1])
 
 
 def test_each_target_updates_alone():

@@ -381,6 +381,35 @@ def test_packed_consensus_on_the_paper_settings_is_about_the_centralized_filter(
         assert np.mean(nees) < 0.3, (name, nees)
 
 
+def test_bounded_observer_correlation_makes_consensus_on_paper_n6m5_consistent():
+    """paper-n6m5, L = 3, seeds 0-1: with the observer terms taken as independent the
+    centralized filter is overconfident about targets, and consensus with it (NEES per
+    dimension above 1.5); bounded (each robot counting the robots that may read its
+    targets, ``likely_readers``) both are consistent, consensus within 1.3x of the
+    centralized filter's errors and traces."""
+    from safetrack.experiments.bench_scale import _accuracy, _with_team
+    from safetrack.sim.loop import run_scenario
+
+    nees = {}
+    for correlation in ("independent", "bounded"):
+        rows = []
+        for seed in range(2):
+            scenario = load_scenario("paper-n6m5").model_copy(update={"seed": seed})
+            update = {"observer_uncertainty": True, "observer_correlation": correlation}
+            model = scenario.model.model_copy(update=update)
+            scenario = _with_team(scenario.model_copy(update={"model": model}), planning="parallel")
+            central = _accuracy(run_scenario(scenario))
+            team = _accuracy(run_team(_with_team(scenario, estimation="consensus")))
+            rows.append((central, team))
+        nees[correlation] = [np.mean([row[k]["nees_targets"] for row in rows]) for k in (0, 1)]
+        if correlation == "bounded":
+            for key in ("sq_err_targets", "trace_targets"):
+                ratio = np.mean([team[key] / central[key] for central, team in rows])
+                assert ratio < 1.3, (key, ratio)
+    assert min(nees["independent"]) > 1.5, nees
+    assert max(nees["bounded"]) <= 1.5, nees
+
+
 def test_consensus_survives_a_robot_death_with_packed_pairs():
     """team-n6m5-relay (10 % loss, robot 3 killed at step 25) under consensus with packed
     novel pairs: the survivors marginalise it out and go on with five, every belief stays

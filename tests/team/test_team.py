@@ -138,6 +138,11 @@ def test_relay_scenario_survives_a_death_and_loss(tmp_path):
             "model.observer_uncertainty: a term of the decoupled target update",
         ),
         (
+            {"model": {"observer_correlation": "bounded"}},
+            [],
+            "model.observer_correlation: a form of the observer term; it needs",
+        ),
+        (
             {"team": {"consensus_target_pass": True}},
             [],
             "team.consensus_target_pass: a pass of consensus; needs team.estimation consensus",

@@ -251,16 +251,32 @@ def _target_residuals(target_positions, robot_positions, z, model, targets):
     return valid, delta, var, r
 
 
-def _whitened(J, var, r, observer_cov):
+def _whitened(J, var, r, observer_cov, scale):
     """Whitened Jacobians (M, N, m, 2) and residuals (M, N, m) of the robot-target
-    readings: L^-1 J and L^-1 r with L L^T = R + J P_i J^T, the reading's noise plus its
+    readings: L^-1 J and L^-1 r with L L^T = R + c_t J P_i J^T, the reading's noise plus its
     observer's position uncertainty (dh/dp_observer = -J; ``observer_cov`` (N, 2, 2), the
-    robots' position covariances, taken as independent of the target)."""
-    noise = var[..., :, None] * np.eye(var.shape[-1]) + J @ observer_cov[None] @ np.swapaxes(
-        J, -1, -2
-    )
+    robots' position covariances, taken as independent of the target), times ``scale``
+    c_t (M,) (:func:`_observer_scale`)."""
+    observer = J @ observer_cov[None] @ np.swapaxes(J, -1, -2)
+    noise = var[..., :, None] * np.eye(var.shape[-1]) + scale[:, None, None, None] * observer
     root = np.linalg.cholesky(noise)
     return np.linalg.solve(root, J), np.linalg.solve(root, r[..., None])[..., 0]
+
+
+def _observer_scale(valid: np.ndarray, model: SystemModel, readers) -> np.ndarray:
+    """(M,) the factor c_t of target t's observer terms: 1, the robots' position errors
+    taken as independent; with ``model.observer_correlation: bounded`` the number of
+    robots that read the target this step (``readers`` (M,), or those that read it in z,
+    ``valid`` (M, N, 1)). Whatever the errors' correlation, their stacked covariance
+    [J_k P_kl J_l^T] is at most q blockdiag(J_k P_kk J_k^T) for q readers (Cauchy-Schwarz:
+    |sum_k a_k|^2 <= q sum_k |a_k|^2; the bound of covariance intersection with equal
+    weights 1/q, Julier and Uhlmann, ACC 1997), so each reading's own noise
+    R + q J P_kk J^T keeps the update consistent with correlated robot errors."""
+    if model.config.observer_correlation != "bounded":
+        return np.ones(valid.shape[0])
+    if readers is None:
+        readers = valid[..., 0].sum(axis=1)
+    return np.maximum(np.asarray(readers, dtype=float), 1.0)
 
 
 def target_terms(
@@ -270,17 +286,20 @@ def target_terms(
     model: SystemModel,
     targets: np.ndarray | None = None,
     observer_cov: np.ndarray | None = None,
+    readers: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every robot's measurement of every target, linearised at target positions (M, 2)
     and robot positions (N, 2): per pair the information J^T R^-1 J (M, N, 2, 2) and
     J^T R^-1 r (M, N, 2) on the target's position (on the robot's they are the same and
     the negative), and the whitened residuals (M, N m). ``targets`` (M,) picks which of
     z's targets the M positions are (default: all, in order). With ``observer_cov`` (N,
-    2, 2) each reading's noise is R + J P_i J^T (``model.observer_uncertainty``)."""
+    2, 2) each reading's noise is R + c_t J P_i J^T (``model.observer_uncertainty``; c_t
+    of :func:`_observer_scale`, from ``readers`` (M,) when given)."""
     valid, delta, var, r = _target_residuals(target_positions, robot_positions, z, model, targets)
     J = model.target_sensor.jacobian(delta) * valid[..., None]  # (M, N, m, 2)
     if observer_cov is not None:
-        Jw, rw = _whitened(J, var, r, observer_cov)
+        scale = _observer_scale(valid, model, readers)
+        Jw, rw = _whitened(J, var, r, observer_cov, scale)
         info = np.swapaxes(Jw, -1, -2) @ Jw
         grad = np.einsum("bkmi,bkm->bki", Jw, rw)
         return info, grad, rw.reshape(target_positions.shape[0], -1)
@@ -296,12 +315,15 @@ def target_whitened_residuals(
     model: SystemModel,
     targets: np.ndarray | None = None,
     observer_cov: np.ndarray | None = None,
+    readers: np.ndarray | None = None,
 ) -> np.ndarray:
     """The whitened residuals (M, N m) of :func:`target_terms` alone (for MAP costs)."""
     valid, delta, var, r = _target_residuals(target_positions, robot_positions, z, model, targets)
     if observer_cov is not None:
         J = model.target_sensor.jacobian(delta) * valid[..., None]
-        return _whitened(J, var, r, observer_cov)[1].reshape(target_positions.shape[0], -1)
+        scale = _observer_scale(valid, model, readers)
+        whitened = _whitened(J, var, r, observer_cov, scale)[1]
+        return whitened.reshape(target_positions.shape[0], -1)
     return (r / np.sqrt(var)).reshape(target_positions.shape[0], -1)
 
 
@@ -334,12 +356,13 @@ def target_information(
     model: SystemModel,
     targets: np.ndarray | None = None,
     observer_cov: np.ndarray | None = None,
+    readers: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every target's readings linearised at its state mean (M, d): information Lambda
     (M, d, d) and eta = H^T R^-1 r (M, d), summed over the robots (the readings inform
     positions only: the p block), and the whitened residuals (see :func:`target_terms`)."""
     info, grad, whitened = target_terms(
-        mean[:, :2], robot_positions, z, model, targets, observer_cov
+        mean[:, :2], robot_positions, z, model, targets, observer_cov, readers
     )
     m, d = mean.shape
     Lambda = np.zeros((m, d, d))
@@ -373,12 +396,15 @@ def update_targets(
     z: Measurements,
     model: SystemModel,
     observer_cov: np.ndarray | None = None,
+    readers: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Every target's update from every robot's measurement of it, batched over targets.
 
     mean: (M, d), cov: (M, d, d) prior; robot_positions: (N, 2), taken as known (the
     paper's filter), or with ``observer_cov`` (N, 2, 2) as uncertain, their position
-    covariances added to each reading's noise.
+    covariances added to each reading's noise; ``readers`` (M,): how many robots read
+    each target this step, for ``model.observer_correlation: bounded`` (default: those
+    whose readings z holds).
     """
     seen, observers, sub = measured(z)
     if seen.size < mean.shape[0] or observers.size < robot_positions.shape[0]:
@@ -393,17 +419,41 @@ def update_targets(
                 sub,
                 model,
                 None if observer_cov is None else observer_cov[observers],
+                None if readers is None else np.asarray(readers)[seen],
             )
         return mean, cov
 
+    def picked(rows):
+        return None if readers is None else np.asarray(readers)[rows]
+
     def measure(x, rows):
-        return target_information(x, robot_positions, z, model, rows, observer_cov)
+        return target_information(x, robot_positions, z, model, rows, observer_cov, picked(rows))
 
     def residual(x, rows):
-        return target_whitened_residuals(x[:, :2], robot_positions, z, model, rows, observer_cov)
+        return target_whitened_residuals(
+            x[:, :2], robot_positions, z, model, rows, observer_cov, picked(rows)
+        )
 
     iterations = 1 if model.target_sensor.linear else model.ekf_iterations
     return iterated_update(mean, cov, measure, residual, iterations)
+
+
+def likely_readers(belief: Belief, sensing_range: float | None, sigmas: float = 3.0):
+    """(M,) how many of the belief's robots may read each target this step, for a robot
+    that holds its own readings only (``model.observer_correlation: bounded``): every
+    robot without a sensing range; with one, those whose estimated distance to the target
+    is within the range plus ``sigmas`` standard deviations of the pair's position
+    estimates (a count too high is still a bound, one too low is not); at least 1."""
+    n, m = belief.n_robots, belief.target_mean.shape[0]
+    if sensing_range is None:
+        return np.full(m, max(n, 1))
+    robot_blocks = belief.robot_cov.reshape(n, 2, n, 2)[np.arange(n), :, np.arange(n)]
+    spread = (
+        np.linalg.eigvalsh(robot_blocks)[:, -1][None, :]
+        + np.linalg.eigvalsh(belief.target_position_cov)[:, -1][:, None]
+    )  # (M, N): the largest variance of robot plus target
+    gap = np.linalg.norm(belief.target_positions[:, None] - belief.robot_mean[None], axis=-1)
+    return np.maximum((gap <= sensing_range + sigmas * np.sqrt(spread)).sum(axis=1), 1)
 
 
 def observer_covariances(robot_cov: np.ndarray, model: SystemModel) -> np.ndarray | None:
@@ -427,10 +477,12 @@ class DecoupledEKF:
     def predict(self, belief: Belief, u: np.ndarray) -> Belief:
         return predict(belief, u, self.model)
 
-    def update(self, belief: Belief, z: Measurements) -> Belief:
+    def update(self, belief: Belief, z: Measurements, readers=None) -> Belief:
+        """``readers``: see :func:`update_targets` (a team robot's own update, whose z
+        holds its own readings only, gives :func:`likely_readers`)."""
         robot_mean, robot_cov = update_robots(belief.robot_mean, belief.robot_cov, z, self.model)
         observer_cov = observer_covariances(robot_cov, self.model)
         target_mean, target_cov = update_targets(
-            belief.target_mean, belief.target_cov, robot_mean, z, self.model, observer_cov
+            belief.target_mean, belief.target_cov, robot_mean, z, self.model, observer_cov, readers
         )
         return Belief(robot_mean, robot_cov, target_mean, target_cov)

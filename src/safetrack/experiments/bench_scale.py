@@ -257,32 +257,35 @@ def bench_parallel_agreement(sizes=(10, 20, 50, 100), problems: int = 10) -> lis
     return rows
 
 
-# team-consensus's variants: (label, model.observer_uncertainty, what they set in team)
+# team-consensus's variants: (label, what they set in model, what they set in team)
+_OBSERVER = {"observer_uncertainty": True}
 CONSENSUS_VARIANTS = (
-    ("paper filter", False, {}),
-    ("+observer noise", True, {}),
-    ("+obs., 2nd pass", True, {"consensus_target_pass": True}),
-    ("+obs., det. CI", True, {"consensus_priors": "determinant"}),
-    ("+obs., averaged", True, {"consensus_novel": "average"}),
+    ("paper filter", {"observer_uncertainty": False}, {}),
+    ("+observer noise", _OBSERVER, {}),
+    ("+obs., bounded", {**_OBSERVER, "observer_correlation": "bounded"}, {}),
+    ("+obs., 2nd pass", _OBSERVER, {"consensus_target_pass": True}),
+    ("+obs., det. CI", _OBSERVER, {"consensus_priors": "determinant"}),
+    ("+obs., averaged", _OBSERVER, {"consensus_novel": "average"}),
 )
 
 
 def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[dict]:
     """Consensus on information against the centralized run and flood, on
     team-n20m20-range (whole-team beliefs) and the paper settings (sensing range unlimited:
-    sequential planning), for L rounds, with the paper's target update, with
-    ``model.observer_uncertainty`` (both sides the same filter), and with that and
-    ``team.consensus_target_pass``, with the prior weights of optimal covariance
-    intersection (``team.consensus_priors: determinant``), and with the novel pairs
-    averaged instead of packed (``team.consensus_novel: average``): mean NEES per
-    dimension from
-    step 5, squared errors and traces as ratios to the centralized run's, and (with a
-    sensing range) the squared error of the targets within it of each robot, which its
-    plan acts on; messages and bytes per robot per step against flood. And the reach
-    bound of each run (:mod:`safetrack.experiments.reach`): the same ratios for the
-    centralized filter on only the readings that L rounds a step can bring each robot,
-    on that run's trajectory, against the filter on every reading there: what no scheme
-    of L rounds a step can beat without relaying."""
+    sequential planning), for L rounds, in the variants of ``CONSENSUS_VARIANTS``: the
+    paper's target update; ``model.observer_uncertainty`` (both sides the same filter);
+    that bounded for correlated robot errors (``model.observer_correlation: bounded``);
+    ``model.observer_uncertainty`` with ``team.consensus_target_pass``, with the prior
+    weights of optimal covariance intersection (``team.consensus_priors: determinant``),
+    and with the novel pairs averaged instead of packed (``team.consensus_novel:
+    average``). Each row: mean NEES per dimension from step 5, squared errors and traces
+    as ratios to the centralized run's, and (with a sensing range) the squared error of
+    the targets within it of each robot, which its plan acts on; messages and bytes per
+    robot per step against flood; and the reach bound of the run
+    (:mod:`safetrack.experiments.reach`): the same ratios for the centralized filter on
+    only the readings that L rounds a step can bring each robot, on that run's
+    trajectory, against the filter on every reading there: what no scheme of L rounds a
+    step can beat without relaying."""
     from safetrack.config import load_scenario
     from safetrack.experiments.reach import reach_bound
     from safetrack.sim.loop import run_scenario
@@ -290,21 +293,22 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
 
     rows = []
     for name in ("team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5"):
-        references: dict[bool, tuple] = {}
-        for label, observer, variant in CONSENSUS_VARIANTS:
+        references: dict[tuple, tuple] = {}
+        for label, filter_, variant in CONSENSUS_VARIANTS:
             scenario = load_scenario(name, steps=steps)
-            model = scenario.model.model_copy(update={"observer_uncertainty": observer})
+            model = scenario.model.model_copy(update=filter_)
+            key = tuple(sorted(filter_.items()))
             # The choices are exchanged (parallel; sequential without a sensing range), so
             # that robots whose beliefs differ still plan one joint input.
             base = _with_team(scenario.model_copy(update={"model": model}), planning="parallel")
-            if observer not in references:  # the target pass changes neither of these
+            if key not in references:  # the target pass changes neither of these
                 flood = run_team(_with_team(base, estimation="flood"))
                 reference = run_scenario(base)
-                references[observer] = (
+                references[key] = (
                     {**_accuracy(reference), "sq_err_near": _near_error(reference)},
                     _run_row("team_consensus", flood, {}),
                 )
-            central, flood = references[observer]
+            central, flood = references[key]
             for L in rounds:
                 team = {"estimation": "consensus", "consensus_rounds": L, **variant}
                 result = run_team(_with_team(base, **team))

@@ -60,7 +60,12 @@ from functools import lru_cache
 import numpy as np
 
 from safetrack.estimation.belief import Belief
-from safetrack.estimation.ekf import measured, observer_covariances, target_information
+from safetrack.estimation.ekf import (
+    likely_readers,
+    measured,
+    observer_covariances,
+    target_information,
+)
 
 
 @dataclass(frozen=True)
@@ -182,9 +187,10 @@ def target_pass(robot: int, state: InformationState, fused: Belief, z, model) ->
     observer_cov = observer_covariances(fused.robot_cov, model)
     if observer_cov is not None:
         observer_cov = observer_cov[observers]
+    readers = likely_readers(fused, model.sensing_range)[seen]
     novel, novel_vector = np.zeros((*x.shape, x.shape[1])), np.zeros(x.shape)
     novel[seen], novel_vector[seen], _ = target_information(
-        x[seen], fused.robot_mean[observers], sub, model, None, observer_cov
+        x[seen], fused.robot_mean[observers], sub, model, None, observer_cov, readers
     )
     novel_vector += np.einsum("mij,mj->mi", novel, x)
     empty = np.zeros((0, 0)), np.zeros(0)

@@ -25,7 +25,7 @@ import numpy as np
 from safetrack.config import Scenario
 from safetrack.estimation import filter_step, make_estimator, planning_model
 from safetrack.estimation.belief import Belief
-from safetrack.estimation.ekf import predicted_robot_cov
+from safetrack.estimation.ekf import likely_readers, predicted_robot_cov
 from safetrack.estimation.gps import GpsGate
 from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements
@@ -407,7 +407,9 @@ class RobotNode:
                 predicted.robot_mean, cov, predicted.target_mean, predicted.target_cov
             )
         predicted, z, self.screened = self.gate.screen(predicted, z)
-        posterior = self.estimator.update(predicted, z)
+        # Its z holds its own readings only: who else reads a target, it estimates.
+        readers = likely_readers(predicted, self.model.sensing_range)
+        posterior = self.estimator.update(predicted, z, readers)
         own = self.packets[self.robot]
         informed = [self.position] + [
             self.members.index(j) for j in own.robot_ids if j in self.members
