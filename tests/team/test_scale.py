@@ -469,6 +469,15 @@ def test_a_robot_whose_link_shares_cannot_all_hold_keeps_the_team_connected():
     assert min(m["lambda2_true"] for m in result.metrics[1:]) > 1e-9
 
 
+def test_robots_outside_the_safe_set_drop_no_link_of_their_graph():
+    """team-n20m20-range with the target pass at L = 10: at step 3 the team's pessimistic
+    lambda_2 is below eps, and the robots' plans (on different beliefs) each dropped a
+    different link, counting on links another plan dropped: four links broke at once and
+    the true team split. Outside the safe set no robot drops a link it has now."""
+    result = run_team(n20(4, consensus_rounds=10, consensus_target_pass=True))
+    assert min(m["lambda2_true"] for m in result.metrics[1:]) > 1e-9
+
+
 def test_every_gps_fix_within_reach_counts_exactly_once():
     """The fixes are kept apart from the robot block's novel pair: on a chain of five with
     the same prior and only GPS fixes, four rounds give robot 0 the prior plus every

@@ -372,22 +372,34 @@ class SafetyFilter:
             return laplacian_lambda2(weights(planned + inflated + stretch, comm_range)) >= required
 
         top = 2.0 * self.u_max
-        if holds(top):  # |d + 2 u_i| <= |d + u_i - u_j| + |u_i + u_j|: no row binds
-            return u, True, (), 0.0
-        low, high = 0.0, top  # holds(0): the plan keeps what is required
-        for _ in range(STRETCH_BISECTIONS):
-            middle = 0.5 * (low + high)
-            low, high = (middle, high) if holds(middle) else (low, middle)
+        # Outside the safe set (lambda_2 below eps) the robots' plans, made on different
+        # beliefs, may each drop a different link of a graph that has none to spare: each
+        # plan kept the team connected through links another plan dropped (measured:
+        # team-n20m20-range, target pass, L = 10, step 3: four links broke at once, the
+        # true team split). There no robot drops a link of the graph it plans on now: each
+        # stays within the budget or within r_c - m, so the true graph only gains links.
+        recovering = required < self.config.eps
         others = np.delete(np.arange(n), own)
+        now = np.linalg.norm(positions[own] - positions[others], axis=1)
+        kept_now = recovering & (now + inflated[own, others] < comm_range)
+        low = top
+        if holds(top):  # |d + 2 u_i| <= |d + u_i - u_j| + |u_i + u_j|: no row binds
+            if not kept_now.any():
+                return u, True, (), 0.0
+        else:
+            low, high = 0.0, top  # holds(0): the plan keeps what is required
+            for _ in range(STRETCH_BISECTIONS):
+                middle = 0.5 * (low + high)
+                low, high = (middle, high) if holds(middle) else (low, middle)
         budget = planned[own, others] + low
         linked = budget + inflated[own, others] < comm_range  # the budget graph's links
-        others, budget = others[linked], budget[linked]
+        linked |= kept_now
+        others, budget, now = others[linked], budget[linked], now[linked]
         # A link the budget keeps stays within r_c - m (the margin of its estimate), or no
         # longer than now where it is longer already: on the nominal graph (margins 0) the
         # budget would otherwise take it to r_c, and the estimate's error past it
         # (measured: team-n20m20-range, L = 10, a robot recovering on the nominal graph
         # and its neighbours on the pessimistic one broke both its links in one step).
-        now = np.linalg.norm(positions[own] - positions[others], axis=1)
         budget = np.minimum(budget, np.maximum(comm_range - m[own, others], now))
         k = len(others)
         gains = np.zeros((k, 2, 2))
