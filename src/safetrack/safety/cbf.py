@@ -377,7 +377,8 @@ class SafetyFilter:
         # plan kept the team connected through links another plan dropped (measured:
         # team-n20m20-range, target pass, L = 10, step 3: four links broke at once, the
         # true team split). There no robot drops a link of the graph it plans on now: each
-        # stays within the budget or within r_c - m, so the true graph only gains links.
+        # stays within its budget or r_c - m, which holds it while the estimates are
+        # within their margins.
         recovering = required < self.config.eps
         others = np.delete(np.arange(n), own)
         now = np.linalg.norm(positions[own] - positions[others], axis=1)

@@ -187,7 +187,9 @@ def target_pass(robot: int, state: InformationState, fused: Belief, z, model) ->
     observer_cov = observer_covariances(fused.robot_cov, model)
     if observer_cov is not None:
         observer_cov = observer_cov[observers]
-    readers = likely_readers(fused, model.sensing_range)[seen]
+    readers = None
+    if model.config.observer_correlation == "bounded":
+        readers = likely_readers(fused, model.sensing_range)[seen]
     novel, novel_vector = np.zeros((*x.shape, x.shape[1])), np.zeros(x.shape)
     novel[seen], novel_vector[seen], _ = target_information(
         x[seen], fused.robot_mean[observers], sub, model, None, observer_cov, readers

@@ -407,8 +407,10 @@ class RobotNode:
                 predicted.robot_mean, cov, predicted.target_mean, predicted.target_cov
             )
         predicted, z, self.screened = self.gate.screen(predicted, z)
-        # Its z holds its own readings only: who else reads a target, it estimates.
-        readers = likely_readers(predicted, self.model.sensing_range)
+        readers = None
+        if self.model.config.observer_correlation == "bounded":
+            # Its z holds its own readings only: who else reads a target, it estimates.
+            readers = likely_readers(predicted, self.model.sensing_range)
         posterior = self.estimator.update(predicted, z, readers)
         own = self.packets[self.robot]
         informed = [self.position] + [
