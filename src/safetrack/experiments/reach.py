@@ -4,7 +4,7 @@ Under consensus with L rounds a step nothing is relayed beyond them: robot j's r
 step s are within L hops of j after step s's rounds, and spread L hops a step on each
 later step's radio graph. Whatever a robot's messages carry (readings, information pairs,
 anything), at step t it cannot know more than the readings that such paths can have
-brought it. :func:`reach_bound` runs the centralized filter on exactly those readings, for
+brought it. :func:`reach_beliefs` runs the centralized filter on exactly those readings, for
 each robot and step, re-filtering from the oldest step whose readings it has just heard
 of (an out-of-sequence update done by re-running the filter). The ratio of its errors and
 traces to the same filter on every reading is the accuracy that L rounds a step cost
