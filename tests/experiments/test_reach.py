@@ -57,6 +57,30 @@ def test_a_reach_of_the_whole_team_is_the_filter_on_every_reading(paper_run):
     assert one["trace_targets_ratio"] > 1.1
 
 
+def test_a_reading_weighs_in_the_bound_what_it_weighs_in_the_filter_on_every_reading():
+    """model.observer_correlation: bounded. A reading's observer term counts every robot
+    that read its target in the step, also when the bound filters it without the others'
+    readings: robot 0's readings alone update as they would with the step's reader count
+    given, and not as the filter counting only robot 0 (which would trust them more)."""
+    from safetrack.experiments.reach import _masked
+
+    scenario = load_scenario("paper-n4m5", steps=2)
+    update = {"observer_uncertainty": True, "observer_correlation": "bounded"}
+    scenario = scenario.model_copy(update={"model": scenario.model.model_copy(update=update)})
+    replay = Replay(run_scenario(scenario))
+    alone = np.eye(4, dtype=bool)[0]
+    z = replay.z[0]
+    readers = z.targets_valid.sum(axis=0)
+    assert readers.max() > 1  # the premise: targets read by several robots
+    belief = replay.step(replay.prior, 0, alone)
+    expected = replay.estimator.update(replay.prior, _masked(z, alone), readers)
+    np.testing.assert_allclose(belief.target_cov, expected.target_cov, rtol=1e-12)
+    trusting = replay.estimator.update(replay.prior, _masked(z, alone))
+    assert np.trace(trusting.target_cov.sum(axis=0)) < 0.99 * np.trace(
+        belief.target_cov.sum(axis=0)
+    )
+
+
 def test_the_bound_refuses_gps_events():
     data = load_scenario("paper-n4m5", steps=3).model_dump(mode="json")
     data["gps"]["outages"] = [{"robots": [0], "from": 1, "to": 2}]

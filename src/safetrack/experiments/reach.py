@@ -79,9 +79,15 @@ class Replay:
 
     def step(self, belief, t: int, origins: np.ndarray):
         """The belief after step t from the one after step t - 1 (the prior for t = 0),
-        updated with the readings of the robots in ``origins`` (N,) bool."""
+        updated with the readings of the robots in ``origins`` (N,) bool. Each reading
+        has the noise it has in the filter on every reading: with
+        ``model.observer_correlation: bounded`` its observer term counts every robot that
+        read its target in the step, not only those in ``origins`` (fewer would weigh a
+        reading more for being fused with fewer of its correlated fellows, and the bound
+        would compare two filters instead of two sets of readings)."""
         predicted = belief if t == 0 else self.estimator.predict(belief, self.u[t - 1])
-        return self.estimator.update(predicted, _masked(self.z[t], origins))
+        z = self.z[t]
+        return self.estimator.update(predicted, _masked(z, origins), z.targets_valid.sum(axis=0))
 
     def filter(self, origins: np.ndarray) -> list:
         """The beliefs after steps 0.. len(origins) - 1, step s on the readings of the
