@@ -307,6 +307,11 @@ class TeamConfig(Strict):
     # the most readings at most once, each target its own way (needs the whole team in
     # every belief: no horizon). None: packed without a horizon, average with one.
     consensus_novel: Literal["average", "packed"] | None = None
+    # consensus, packed: K > 0, each robot also sends in round 1 its last K steps' states;
+    # it packs their novel pairs with its neighbours' and filters those steps again,
+    # intersecting only the priors K steps old (every reading one hop farther per step,
+    # up to L + K hops), then predicts this step's prior from them (7.4).
+    consensus_lag: Annotated[int, Field(ge=0)] = 0
     # consensus: a robot keeps in its belief (and sends) only the robots and targets
     # within this many metres of its estimate; None = the whole team. At least
     # safety_radius + safety.comm_range.
@@ -797,6 +802,18 @@ def check_team(scenario: Scenario, n: int, fail) -> None:
             "neighbours' pairs, exact only when every robot holds the whole team; needs "
             "team.horizon null"
         )
+    if team.consensus_lag:
+        if team.estimation != "consensus" or team.novel != "packed":
+            fail(
+                "team.consensus_lag: packs past steps' novel pairs again; needs "
+                "team.estimation consensus with packed novel pairs (team.horizon null, "
+                "team.consensus_novel packed or null)"
+            )
+        if team.consensus_target_pass:
+            fail(
+                "team.consensus_lag: filters past steps' robot blocks again, which the "
+                "target pass's states lack; needs team.consensus_target_pass false"
+            )
     if team.estimation == "consensus" and team.horizon is not None:
         # The robots that link the filter's neighbourhood to the rest of the team lie up
         # to one radio hop beyond it; a robot must hold them (measured: horizon 25 m with

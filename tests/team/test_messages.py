@@ -125,6 +125,7 @@ def consensus_record() -> Consensus:
         weights=[0.5, 0.25],
         observed=[[0, 5], []],
         target_weights=np.array([[0.5, 0.0, 1.0], [0.25, 0.25, 0.0]]),
+        lag=2,
     )
 
 

@@ -353,6 +353,33 @@ def test_packed_rounds_count_every_reading_within_reach_once():
         assert state.weights[opposite] / max(state.weights.values()) == pytest.approx(2 / 3)
 
 
+def test_filtering_last_step_again_adds_one_hop_of_its_readings_each_counted_once():
+    """team.consensus_lag: on the chain 0 - 1 - 2 - 3 - 4 after one packed round robot i
+    holds its neighbours' readings; repacking that step's final states with its
+    neighbours' (``repack``) gives the readings of the robots within two hops, weight 1
+    each and exactly their sum, as two rounds would have. The prior pairs stay the
+    robot's own unless asked to be averaged, and then are the round's average."""
+    rng = np.random.default_rng(7)
+    chain = [random_state(rng, r, n=5) for r in range(5)]
+    edges = [(k, k + 1) for k in range(4)]
+    raw = packed_rounds(chain, edges, 0)
+    final = packed_rounds(chain, edges, 1)
+    degrees = [1, 2, 2, 2, 1]
+    for i in range(5):
+        neighbours = [(final[j], degrees[j]) for j in (i - 1, i + 1) if 0 <= j < 5]
+        again = consensus.repack(final[i], raw[i], neighbours, priors=None)
+        reach = [j for j in range(5) if abs(i - j) <= 2]
+        assert again.weights == pytest.approx({j: 1.0 for j in reach}, abs=1e-9)
+        for name in NOVEL:
+            expected = sum(getattr(chain[j], name) for j in reach)
+            np.testing.assert_allclose(getattr(again, name), expected, atol=1e-9)
+        np.testing.assert_array_equal(again.prior_targets, final[i].prior_targets)
+        averaged = consensus.repack(final[i], raw[i], neighbours, priors="metropolis")
+        expected = consensus.average(final[i], neighbours, len(neighbours), "metropolis")
+        np.testing.assert_allclose(averaged.prior_robots, expected.prior_robots, rtol=1e-12)
+        np.testing.assert_allclose(averaged.prior_targets, expected.prior_targets, rtol=1e-12)
+
+
 def test_packed_consensus_on_the_paper_settings_is_about_the_centralized_filter():
     """paper-n4m5 and paper-n6m5 with the paper's radio range, L = 3, seeds 0-1,
     observer_uncertainty on both sides: target errors and traces within 1.3x of the
@@ -410,14 +437,44 @@ def test_bounded_observer_correlation_makes_consensus_on_paper_n6m5_consistent()
     assert max(nees["bounded"]) <= 1.5, nees
 
 
-def test_consensus_survives_a_robot_death_with_packed_pairs():
+def test_filtering_past_steps_again_brings_one_round_a_step_to_the_reach_bound():
+    """paper-n4m5 (the robots spread into a chain of three hops), observer noise, L = 1:
+    with ``team.consensus_lag`` 1 the robots' and targets' traces are within 4 % of the
+    reach bound's (against the filter on every reading on the same run: measured 1.08x
+    and 1.78x against 1.06x and 1.76x), where without it they are 8 % and more above it
+    (1.18x and 1.96x): every reading reaches one hop farther before priors are
+    intersected."""
+    from safetrack.experiments.bench_scale import _late_steps, _run_row, _with_team
+    from safetrack.experiments.reach import reach_bound
+
+    scenario = load_scenario("paper-n4m5")
+    model = scenario.model.model_copy(update={"observer_uncertainty": True})
+    scenario = _with_team(
+        scenario.model_copy(update={"model": model}), planning="parallel", estimation="consensus"
+    )
+    above = {}
+    for lag in (0, 1):
+        result = run_team(_with_team(scenario, consensus_rounds=1, consensus_lag=lag))
+        row = _run_row("team_consensus", result, {})
+        bound = reach_bound(result, 1, _late_steps(len(result.metrics)))
+        above[lag] = [
+            row[key] / (bound[key] / bound[key + "_ratio"]) / bound[key + "_ratio"]
+            for key in ("trace_robots", "trace_targets")
+        ]
+    assert max(above[1]) < 1.04, above
+    assert min(above[0]) > 1.08, above
+
+
+@pytest.mark.parametrize("lag", [0, 1])
+def test_consensus_survives_a_robot_death_with_packed_pairs(lag):
     """team-n6m5-relay (10 % loss, robot 3 killed at step 25) under consensus with packed
-    novel pairs: the survivors marginalise it out and go on with five, every belief stays
-    finite, the robots' own consistent (mean NEES per dimension <= 1.5 after the death),
-    and the true team connected."""
+    novel pairs, and with past steps filtered again (``team.consensus_lag``; lost records
+    leave a step's neighbours out, the death the history): the survivors marginalise it
+    out and go on with five, every belief stays finite, the robots' own consistent (mean
+    NEES per dimension <= 1.5 after the death), and the true team connected."""
     scenario = load_scenario("team-n6m5-relay", steps=32)
     data = scenario.model_dump(mode="json")
-    data["team"].update(estimation="consensus", planning="sequential")
+    data["team"].update(estimation="consensus", planning="sequential", consensus_lag=lag)
     result = run_team(Scenario.model_validate(data))
     assert result.team["consensus_novel"] == "packed"
     assert result.network[-1]["live_robots"] == 5

@@ -153,6 +153,24 @@ def test_relay_scenario_survives_a_death_and_loss(tmp_path):
             "team.consensus_novel: packed subtracts a robot's own readings",
         ),
         ({"team": {"consensus_novel": "pooled"}}, [], "team.consensus_novel: Input should be"),
+        ({"team": {"consensus_lag": -1}}, [], "team.consensus_lag: Input should be greater"),
+        ({"team": {"consensus_lag": 1}}, [], "team.consensus_lag: packs past steps' novel"),
+        (
+            {"team": {"estimation": "consensus", "consensus_lag": 1, "horizon": 40.0}},
+            [],
+            "team.consensus_lag: packs past steps' novel",
+        ),
+        (
+            {
+                "team": {
+                    "estimation": "consensus",
+                    "consensus_lag": 1,
+                    "consensus_target_pass": True,
+                }
+            },
+            [],
+            "team.consensus_lag: filters past steps' robot blocks again",
+        ),
         ({"network": {"loss": 1.0}}, [], "network.loss"),
         ({}, ["--loss", "-0.1"], "--loss: Input should be greater than or equal to 0 (got -0.1)"),
         ({"failures": [{"robot": 4, "step": 3}]}, [], "failures.0.robot: no robot 4"),

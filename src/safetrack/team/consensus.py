@@ -54,7 +54,7 @@ on the bodies both hold (Schur complements, :func:`_marginal`), see :func:`avera
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -115,6 +115,28 @@ def information(cov: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return omega, np.einsum("...ij,...j->...i", omega, mean)
 
 
+PRIOR_PAIRS = ("prior_robots", "prior_robots_vector", "prior_targets", "prior_targets_vector")
+
+
+def prior_pairs(belief: Belief) -> dict:
+    """The prior pairs (:data:`PRIOR_PAIRS`) of a state whose prior is ``belief``."""
+    robots = information(belief.robot_cov, belief.robot_mean.ravel())
+    targets = information(belief.target_cov, belief.target_mean)
+    return dict(zip(PRIOR_PAIRS, (*robots, *targets), strict=True))
+
+
+def without_priors(state: InformationState) -> InformationState:
+    """``state`` with empty prior pairs (a record that carries only its novel pairs)."""
+    empty = {name: np.zeros((0,) * getattr(state, name).ndim) for name in PRIOR_PAIRS}
+    return replace(state, **empty)
+
+
+def _has_priors(state: InformationState) -> bool:
+    return state.prior_targets.shape[0] == len(state.targets) and (
+        state.prior_robots.shape[0] == 2 * len(state.robots)
+    )
+
+
 def local_state(
     robot: int,
     predicted: Belief,
@@ -136,9 +158,9 @@ def local_state(
     pairs are exactly zero on the others). ``fix``: the (information (2, 2), vector (2,))
     of the robot's own GPS fix that its update used, or None: kept apart from the rest of
     its novel pair (see :func:`fused_belief`)."""
-    prior_r, prior_rv = information(predicted.robot_cov, predicted.robot_mean.ravel())
+    prior = prior_pairs(predicted)
+    prior_r, prior_rv, prior_t, prior_tv = (prior[name] for name in PRIOR_PAIRS)
     post_r, post_rv = information(posterior.robot_cov, posterior.robot_mean.ravel())
-    prior_t, prior_tv = information(predicted.target_cov, predicted.target_mean)
     post_t, post_tv = information(posterior.target_cov, posterior.target_mean)
     novel_r, novel_rv = post_r - prior_r, post_rv - prior_rv
     if informed is not None:
@@ -429,6 +451,7 @@ def average(
     degree: int,
     priors: str = "information",
     raw: InformationState | None = None,
+    average_priors: bool = True,
 ) -> InformationState:
     """One consensus round: the weighted average of the robot's state and its neighbours'
     (``received``: each state with the degree its sender reported).
@@ -452,6 +475,11 @@ def average(
     (its readings alone; every state then carries per-target weights). After the first
     round, where every state holds the same bodies, the novel pairs are then packed
     instead of averaged (:func:`_packed`).
+
+    ``average_priors`` False keeps the robot's own prior pairs (``team.consensus_lag``:
+    they are already the intersection of its neighbours' K steps back, see
+    :func:`repack`); a received state without prior pairs (such a robot's round 1) takes
+    part in the novel pairs only.
     """
     if not received:
         return own
@@ -475,7 +503,10 @@ def average(
     else:
         sources, c = states, w
     arrays, weights, target_weights = _novel_combination(own, sources, c, per_target)
-    arrays.update(_prior_average(own, states, w, priors))
+    if not average_priors:
+        arrays.update({name: getattr(own, name) for name in PRIOR_PAIRS})
+    else:
+        arrays.update(_prior_average(own, states, w, priors))
     return InformationState(
         **arrays,
         weights=weights,
@@ -483,6 +514,42 @@ def average(
         targets=own.targets,
         observed=observed,
         target_weights=target_weights,
+    )
+
+
+def repack(
+    final: InformationState,
+    raw: InformationState,
+    lagged: list,
+    priors: str | None = "information",
+) -> InformationState | None:
+    """``team.consensus_lag``: a past step filtered again. ``final`` is this robot's last
+    state of that step (the prior pairs it used, its novel pairs as last combined),
+    ``raw`` its own readings of that step alone, ``lagged`` its neighbours' last states
+    of that step (with the degrees they sent). The novel pairs are packed again with the
+    neighbours' (:func:`_packed`): the readings of one more hop, none counted more than
+    once. With ``priors`` (a ``team.consensus_priors`` mode) the prior pairs are averaged
+    with theirs too, as in a round (covariance intersection); else kept.
+
+    The step's prior pairs hold no reading of that step (they are a prediction from the
+    step before), so adding its novel pairs to them is consistent for the reason HCMCI's
+    are (the readings' noise is independent of the priors' errors): re-filtering the
+    last K steps is an out-of-sequence update done by re-running the filter, as the
+    reach bound's (:mod:`safetrack.experiments.reach`). None where a state holds other
+    bodies."""
+    states = [final, *(s for s, _ in lagged)]
+    if any(s.robots != final.robots or s.targets != final.targets for s in states):
+        return None
+    observed: dict[int, tuple[int, ...]] = {}
+    for s in states:
+        observed.update(s.observed)
+    sources, c, per_target = _packed(states, raw, observed)
+    arrays, weights, target_weights = _novel_combination(final, sources, c, per_target)
+    if priors is not None:  # (the records of the oldest step carry them)
+        w_self, w_others = metropolis(len(lagged), [d for _, d in lagged])
+        arrays.update(_prior_average(final, states, np.array([w_self, *w_others]), priors))
+    return replace(
+        final, **arrays, weights=weights, observed=observed, target_weights=target_weights
     )
 
 
@@ -629,7 +696,10 @@ def _packing(counts: np.ndarray, target_counts: np.ndarray) -> tuple:
 
 def _prior_average(own: InformationState, states: list, w: np.ndarray, priors: str) -> dict:
     """The prior pairs' average (see :func:`average`) over ``states`` (this robot's first)
-    with the Metropolis weights ``w``."""
+    with the Metropolis weights ``w``, of the states that carry prior pairs."""
+    carry = [0] + [k for k in range(1, len(states)) if _has_priors(states[k])]
+    if len(carry) < len(states):
+        states, w = [states[k] for k in carry], w[carry]
     arrays = {}
     on = [_targets_on(s, own.targets) for s in states]
     holds = np.stack([h for _, h in on])  # (K, M)

@@ -28,7 +28,10 @@ Between the robots (carried by the radio, counted in network.csv):
   counted with the largest weight among them, see :func:`consensus.target_omegas`), and
   with ``team.consensus_novel: packed`` that weight target by target
   (``target_weights``, one row per ``weight_robots`` entry, one column per target; no
-  rows otherwise). Matrices and vectors are arrays (below).
+  rows otherwise). With ``team.consensus_lag`` K a robot's round 1 also sends the states
+  of its last K steps, ``lag`` = how many steps back (0: this step's), the oldest with
+  its prior pairs and the others with empty ones. Matrices and vectors are arrays
+  (below).
 
 An array is a map ``{"dtype": "<f8", "shape": [...], "data": <bytes>}``: little-endian
 IEEE doubles in C order; with ``"symmetric": true`` (the information matrices) ``data``
@@ -73,8 +76,8 @@ import numpy as np
 from safetrack.errors import SafetrackError
 
 # 2: Report carries the GPS screen (reference 8); 3: Consensus, Turn, arrays (7.4);
-# 4: sparse symmetric arrays
-VERSION = 7
+# 4: sparse symmetric arrays; 8: Consensus.lag
+VERSION = 8
 
 
 class MessageError(SafetrackError):
@@ -135,6 +138,9 @@ class Consensus:
     # ``team.consensus_novel: packed``: per weight_robots entry, the weight its readings
     # of each target have (K, M); (0, M) otherwise
     target_weights: np.ndarray
+    # ``team.consensus_lag``: 0, this step's state; k > 0, the state of the step k steps
+    # back as last combined (prior pairs only for the oldest sent, else empty arrays)
+    lag: int = 0
 
 
 # -- world <-> node ----------------------------------------------------------------------

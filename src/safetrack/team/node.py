@@ -52,6 +52,26 @@ from safetrack.team.messages import (
 )
 
 
+@dataclasses.dataclass(frozen=True)
+class _Past:
+    """A past step under ``team.consensus_lag``: its final state (the prior pairs it
+    used, its novel pairs as last combined), its own readings' state, and what
+    predicted it from the step before (None for step 0)."""
+
+    step: int
+    final: consensus.InformationState
+    raw: consensus.InformationState
+    into: tuple[np.ndarray, np.ndarray] | None
+
+
+def _predict(estimator, belief: Belief, into) -> Belief:
+    """``belief`` predicted with ``into`` = (the robots' inputs, covariance added to the
+    predicted robot block)."""
+    u, added = into
+    p = estimator.predict(belief, u)
+    return Belief(p.robot_mean, p.robot_cov + added, p.target_mean, p.target_cov)
+
+
 class RobotNode:
     """Robot ``briefing.robot`` of the team, with its own belief."""
 
@@ -82,6 +102,11 @@ class RobotNode:
         self.degree = 0
         self.screened = None
         self.first_pass: tuple[Belief, list[Consensus]] | None = None  # the target pass's
+        # team.consensus_lag: the last steps' states, oldest first (see _refilter), and
+        # what predicted this step's prior (inputs, covariance added)
+        self.history: list[_Past] = []
+        self.into: tuple[np.ndarray, np.ndarray] | None = None
+        self.step_refilter = False
         self.step = 0
         self._new_step(0)
         self._configure()
@@ -189,6 +214,7 @@ class RobotNode:
         self.gps_used = np.delete(self.gps_used, i)
         self.members.remove(robot)
         self.gone.add(robot)
+        self.history = []  # (states over the old team)
         self.packets.pop(robot, None)
         self.choices.pop(robot, None)
         self._configure()
@@ -393,20 +419,14 @@ class RobotNode:
         noise: variance u_max^2 / 4 per axis (an input uniform over |u| <= u_max)."""
         start = time.perf_counter()
         z = self._measurements()
-        predicted = self.belief
+        predicted, self.into = self.belief, None
         if self.step > 0:  # step 0 is the measurement before the first move
-            u = self.u_team.copy()
-            for o, packet in self.packets.items():
-                u[self.members.index(o)] = packet.u
-            predicted = self.estimator.predict(self.belief, u)
-            unknown = np.ones(len(self.members), dtype=bool)
-            unknown[[self.members.index(o) for o in self.packets]] = False
-            guess_var = np.repeat(unknown, 2) * self.scenario.robots.u_max**2 / 4
-            cov = predicted.robot_cov + np.diag(guess_var)
-            predicted = Belief(
-                predicted.robot_mean, cov, predicted.target_mean, predicted.target_cov
-            )
-        predicted, z, self.screened = self.gate.screen(predicted, z)
+            self.into = self._inputs()
+            predicted = _predict(self.estimator, self.belief, self.into)
+        screened, z, self.screened = self.gate.screen(predicted, z)
+        if self.into is not None:  # (what a reset added, for predicting this step again)
+            self.into = self.into[0], self.into[1] + screened.robot_cov - predicted.robot_cov
+        predicted = screened
         readers = None
         if self.model.config.observer_correlation == "bounded":
             # Its z holds its own readings only: who else reads a target, it estimates.
@@ -432,7 +452,18 @@ class RobotNode:
             fix,
         )
         self._start_pass()
+        self.step_refilter = bool(self.history)
         self.estimate_ms = 1e3 * (time.perf_counter() - start)
+
+    def _inputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """What predicts this step's prior (see :meth:`_local_update`): the inputs, and
+        the covariance added to the predicted robot block."""
+        u = self.u_team.copy()
+        for o, packet in self.packets.items():
+            u[self.members.index(o)] = packet.u
+        unknown = np.ones(len(self.members), dtype=bool)
+        unknown[[self.members.index(o) for o in self.packets]] = False
+        return u, np.diag(np.repeat(unknown, 2) * self.scenario.robots.u_max**2 / 4)
 
     def _start_pass(self) -> None:
         """The state a pass of rounds starts from is the robot's own readings alone: kept
@@ -458,47 +489,61 @@ class RobotNode:
                 self.robot, self.state, self.first_pass[0], self._measurements(), self.model
             )
             self._start_pass()
-        s = self.state
-        self.unsent.append(
-            Consensus(
-                origin=self.robot,
-                step=self.step,
-                round=round_,
-                degree=self.degree,
-                members=list(s.robots),  # (none in the target pass)
-                targets=list(self.targets),
-                **{name: getattr(s, name) for name in consensus.InformationState.ARRAYS},
-                weight_robots=sorted(s.weights),
-                weights=[s.weights[r] for r in sorted(s.weights)],
-                observed=[list(s.observed.get(r, ())) for r in sorted(s.weights)],
-                target_weights=np.array(
-                    [s.target_weights[r] for r in sorted(s.weights)]
-                    if s.target_weights is not None
-                    else np.zeros((0, len(s.targets)))
-                ).reshape(-1, len(s.targets)),
-            )
-        )
+        state = self.state
+        if round_ == 1 and self.history:  # team.consensus_lag: the past steps' states
+            # (prior pairs only the oldest's, which the neighbours intersect: see
+            # _refilter; this step's they do not use)
+            for k, past in enumerate(self.history):
+                past_state = past.final if k == 0 else consensus.without_priors(past.final)
+                self.unsent.append(self._record(round_, past_state, self.step - past.step))
+            state = consensus.without_priors(state)
+        self.unsent.append(self._record(round_, state))
         self.estimate_ms += 1e3 * (time.perf_counter() - start)
 
+    def _record(self, round_: int, s: consensus.InformationState, lag: int = 0) -> Consensus:
+        return Consensus(
+            origin=self.robot,
+            step=self.step,
+            round=round_,
+            lag=lag,
+            degree=self.degree,
+            members=list(s.robots),  # (none in the target pass)
+            targets=list(s.targets),
+            **{name: getattr(s, name) for name in consensus.InformationState.ARRAYS},
+            weight_robots=sorted(s.weights),
+            weights=[s.weights[r] for r in sorted(s.weights)],
+            observed=[list(s.observed.get(r, ())) for r in sorted(s.weights)],
+            target_weights=np.array(
+                [s.target_weights[r] for r in sorted(s.weights)]
+                if s.target_weights is not None
+                else np.zeros((0, len(s.targets)))
+            ).reshape(-1, len(s.targets)),
+        )
+
+    @staticmethod
+    def _state(r: Consensus) -> consensus.InformationState:
+        return consensus.InformationState(
+            **{name: getattr(r, name) for name in consensus.InformationState.ARRAYS},
+            weights=dict(zip(r.weight_robots, r.weights, strict=True)),
+            robots=tuple(r.members),
+            targets=tuple(r.targets),
+            observed={o: tuple(ids) for o, ids in zip(r.weight_robots, r.observed, strict=True)},
+            target_weights=dict(zip(r.weight_robots, r.target_weights, strict=True))
+            if len(r.target_weights)
+            else None,
+        )
+
     def _average(self) -> None:
-        received = [
-            (
-                consensus.InformationState(
-                    **{name: getattr(r, name) for name in consensus.InformationState.ARRAYS},
-                    weights=dict(zip(r.weight_robots, r.weights, strict=True)),
-                    robots=tuple(r.members),
-                    targets=tuple(r.targets),
-                    observed={
-                        o: tuple(ids) for o, ids in zip(r.weight_robots, r.observed, strict=True)
-                    },
-                    target_weights=dict(zip(r.weight_robots, r.target_weights, strict=True))
-                    if len(r.target_weights)
-                    else None,
-                ),
-                r.degree,
-            )
-            for r in sorted(self.heard, key=lambda r: r.origin)  # canonical order
-        ]
+        heard = sorted(self.heard, key=lambda r: r.origin)  # canonical order
+        lagged: dict[int, list] = {}
+        for r in heard:
+            if r.lag:
+                lagged.setdefault(r.lag, []).append((self._state(r), r.degree))
+        self.heard = [r for r in heard if not r.lag]
+        # (the past steps are filtered again once, after round 1, which brought them)
+        deferred = self.step_refilter and self._refilter(lagged)
+        self.step_refilter = False
+        received = [(self._state(r), r.degree) for r in self.heard]
         self.degree = len(received)
         if any(
             s.robots != self.state.robots or s.targets != self.state.targets for s, _ in received
@@ -508,8 +553,45 @@ class RobotNode:
             self.raw = None
         priors = self.scenario.team.consensus_priors
         raw = self.raw if self.scenario.team.novel == "packed" else None
-        self.state = consensus.average(self.state, received, self.degree, priors, raw)
+        self.state = consensus.average(
+            self.state, received, self.degree, priors, raw, average_priors=not deferred
+        )
         self.last_heard, self.heard = self.heard, []
+
+    def _refilter(self, lagged: dict[int, list]) -> bool:
+        """``team.consensus_lag`` K: the last K steps filtered again, and this step's prior
+        predicted from them. The oldest step's prior pairs are averaged with those its
+        neighbours sent (covariance intersection, as in a round), then every one of the K
+        steps adds its novel pairs packed with the neighbours' of that step
+        (:func:`consensus.repack`: one more hop of readings each time a step is filtered
+        again, none counted twice) and is predicted to the next. So a step's readings
+        travel L + K hops in all, and only priors K steps old are intersected. The
+        refiltered steps are kept for the next step's. False (and the history
+        forgotten) where a step's bodies differ from this one's (a robot lost).
+        """
+        history, self.history = self.history, []
+        if any(
+            p.final.robots != self.state.robots or p.final.targets != self.state.targets
+            for p in history
+        ):
+            return False
+        priors = self.scenario.team.consensus_priors
+        refiltered, chain = [], None
+        for k, past in enumerate(history):
+            final = past.final
+            if chain is not None:  # the prior predicted from the step before, filtered again
+                final = dataclasses.replace(final, **consensus.prior_pairs(chain))
+            state = consensus.repack(
+                final, past.raw, lagged.get(self.step - past.step, []), priors if k == 0 else None
+            )
+            if state is None:
+                return False
+            refiltered.append(dataclasses.replace(past, final=state))
+            into = history[k + 1].into if k + 1 < len(history) else self.into
+            chain = _predict(self.estimator, consensus.fused_belief(state), into)
+        self.history = refiltered
+        self.state = dataclasses.replace(self.state, **consensus.prior_pairs(chain))
+        return True
 
     def _estimate(self) -> Report:
         if self.state is not None:
@@ -538,6 +620,12 @@ class RobotNode:
             self.belief = Belief(
                 first.robot_mean, first.robot_cov, self.belief.target_mean, self.belief.target_cov
             )
+        lag = self.scenario.team.consensus_lag
+        if lag and self.raw is not None:
+            past = _Past(self.step, self.state, self.raw, self.into)
+            self.history = [*self.history, past][-lag:]
+        else:
+            self.history = []
         self.state = None
         # Other robots' fixes reach their own filters, not this one: the plan counts them
         # as the scenario's model does; this robot's own as its gate decided.
