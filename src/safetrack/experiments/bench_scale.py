@@ -111,7 +111,7 @@ def format_scale_rows(rows: list[dict]) -> list[str]:
             )
         elif row["section"] == "team_consensus":
             lines.append(
-                f"consensus {row['scenario']:17s} {row['variant']:15s} L={row['rounds']:<2}: "
+                f"consensus {row['scenario']:17s} {row['variant']:21s} L={row['rounds']:<2}: "
                 f"NEES robots "
                 f"{row['nees_robots']:.2f} targets {row['nees_targets']:.2f} (centralized "
                 f"{row['central_nees_robots']:.2f} / {row['central_nees_targets']:.2f}); "
@@ -259,10 +259,13 @@ def bench_parallel_agreement(sizes=(10, 20, 50, 100), problems: int = 10) -> lis
 
 # team-consensus's variants: (label, what they set in model, what they set in team)
 _OBSERVER = {"observer_uncertainty": True}
+_BOUNDED = {**_OBSERVER, "observer_correlation": "bounded"}
 CONSENSUS_VARIANTS = (
     ("paper filter", {"observer_uncertainty": False}, {}),
     ("+observer noise", _OBSERVER, {}),
-    ("+obs., bounded", {**_OBSERVER, "observer_correlation": "bounded"}, {}),
+    ("+obs., bounded", _BOUNDED, {}),
+    ("+obs., bounded, lag 1", _BOUNDED, {"consensus_lag": 1}),
+    ("+obs., bounded, lag 2", _BOUNDED, {"consensus_lag": 2}),
     ("+obs., 2nd pass", _OBSERVER, {"consensus_target_pass": True}),
     ("+obs., det. CI", _OBSERVER, {"consensus_priors": "determinant"}),
     ("+obs., averaged", _OBSERVER, {"consensus_novel": "average"}),
@@ -274,7 +277,8 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
     team-n20m20-range (whole-team beliefs) and the paper settings (sensing range unlimited:
     sequential planning), for L rounds, in the variants of ``CONSENSUS_VARIANTS``: the
     paper's target update; ``model.observer_uncertainty`` (both sides the same filter);
-    that bounded for correlated robot errors (``model.observer_correlation: bounded``);
+    that bounded for correlated robot errors (``model.observer_correlation: bounded``),
+    also with the last 1 and 2 steps filtered again (``team.consensus_lag``);
     ``model.observer_uncertainty`` with ``team.consensus_target_pass``, with the prior
     weights of optimal covariance intersection (``team.consensus_priors: determinant``),
     and with the novel pairs averaged instead of packed (``team.consensus_novel:
