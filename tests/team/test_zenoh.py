@@ -120,15 +120,17 @@ def test_a_robot_too_slow_for_the_step_timeout_gets_zero_input(tmp_path):
     assert late and all(np.all(data["u"][t] == 0.0) for t in late)
 
 
-def test_consensus_and_parallel_give_the_memory_numbers_over_zenoh():
+@pytest.mark.parametrize(
+    "extra", [{"consensus_target_pass": True}, {"consensus_lag": 2}], ids=["target-pass", "lag"]
+)
+def test_consensus_and_parallel_give_the_memory_numbers_over_zenoh(extra):
     """Consensus records (binary arrays), Turns and Choices over real sessions: the same
     run as in memory, bit for bit in every non-timing column; the target pass's records
-    (no robot block) included."""
+    (no robot block) included, and the past steps' records of ``team.consensus_lag``
+    (without prior pairs but the oldest's)."""
     data = load_scenario("paper-n5m5", steps=5).model_dump(mode="json")
     data["model"].update(sensing_range=5.0, observer_uncertainty=True)
-    data["team"].update(
-        estimation="consensus", planning="parallel", consensus_rounds=2, consensus_target_pass=True
-    )
+    data["team"].update(estimation="consensus", planning="parallel", consensus_rounds=2, **extra)
     scenario = Scenario.model_validate(data)
     memory = run_team(scenario)
     transport = ZenohTransport(step_timeout=2.0)
