@@ -512,11 +512,14 @@ def average(
         sources, c, per_target = _packed(states, raw, observed)
     else:
         sources, c = states, w
-    arrays, weights, target_weights = _novel_combination(own, sources, c, per_target)
+    on = [_targets_on(s, own.targets) for s in states]  # (both sums take them)
+    arrays, weights, target_weights = _novel_combination(
+        own, sources, c, per_target, [t for t, _ in on] if sources is states else None
+    )
     if not average_priors:
         arrays.update({name: getattr(own, name) for name in PRIOR_PAIRS})
     else:
-        arrays.update(_prior_average(own, states, w, priors))
+        arrays.update(_prior_average(own, states, w, priors, on))
     return InformationState(
         **arrays,
         weights=weights,
@@ -563,8 +566,11 @@ def repack(
     )
 
 
-def _novel_combination(own: InformationState, sources: list, c: np.ndarray, per_target=None):
-    """The novel pairs sum_k c_k (those of ``sources``) on ``own``'s bodies (a source's
+def _novel_combination(
+    own: InformationState, sources: list, c: np.ndarray, per_target=None, on=None
+):
+    """The novel pairs sum_k c_k (those of ``sources``; ``on``: their :func:`_targets_on`
+    pairs, if known) on ``own``'s bodies (a source's
     robot pair marginalised to the robots both hold, its target pairs zero where it lacks
     a target; ``per_target`` (K, M): the target pairs' own coefficients, else c), the
     weight each robot's readings then have, and per target (where the sources carry
@@ -589,7 +595,7 @@ def _novel_combination(own: InformationState, sources: list, c: np.ndarray, per_
         "novel_fixes": fixes,
         "novel_fixes_vector": fixes_vector,
     }
-    on = [_targets_on(s, own.targets)[0] for s in sources]
+    on = [_targets_on(s, own.targets)[0] for s in sources] if on is None else on
     per_target = (
         np.repeat(c[:, None], len(own.targets), axis=1) if per_target is None else per_target
     )
@@ -704,14 +710,17 @@ def _packing(counts: np.ndarray, target_counts: np.ndarray) -> tuple:
     return x, np.where(target_counts.any(axis=0) > 0, per_target, 0.0)
 
 
-def _prior_average(own: InformationState, states: list, w: np.ndarray, priors: str) -> dict:
+def _prior_average(
+    own: InformationState, states: list, w: np.ndarray, priors: str, on=None
+) -> dict:
     """The prior pairs' average (see :func:`average`) over ``states`` (this robot's first)
-    with the Metropolis weights ``w``, of the states that carry prior pairs."""
+    with the Metropolis weights ``w``, of the states that carry prior pairs (``on``: their
+    :func:`_targets_on`, if known)."""
+    on = [_targets_on(s, own.targets) for s in states] if on is None else on
     carry = [0] + [k for k in range(1, len(states)) if _has_priors(states[k])]
     if len(carry) < len(states):
-        states, w = [states[k] for k in carry], w[carry]
+        states, w, on = [states[k] for k in carry], w[carry], [on[k] for k in carry]
     arrays = {}
-    on = [_targets_on(s, own.targets) for s in states]
     holds = np.stack([h for _, h in on])  # (K, M)
     targets = np.repeat(w[:, None], len(own.targets), axis=1)
     if priors in ("information", "determinant"):

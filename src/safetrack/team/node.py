@@ -680,12 +680,14 @@ class RobotNode:
                 new = r not in self.members and r not in self.gone and r not in added
                 if new and near(mean[k], robot_block(cov, k)):
                     added[r] = (mean[k], robot_block(cov, k))
-            for k, t in enumerate(record.targets):
-                if t not in self.targets and t not in added_targets:
-                    t_cov = np.linalg.inv(record.prior_targets[k])
-                    t_mean = t_cov @ record.prior_targets_vector[k]
-                    if near(t_mean, t_cov):
-                        added_targets[t] = (t_mean, t_cov)
+            held = set(self.targets) | set(added_targets)
+            lacking_targets = [k for k, t in enumerate(record.targets) if t not in held]
+            if lacking_targets:  # (one batched inverse)
+                t_covs = np.linalg.inv(record.prior_targets[lacking_targets])
+            for k, t_cov in zip(lacking_targets, t_covs if lacking_targets else (), strict=True):
+                t_mean = t_cov @ record.prior_targets_vector[k]
+                if near(t_mean, t_cov):
+                    added_targets[record.targets[k]] = (t_mean, t_cov)
         if (
             len(keep) == len(self.members)
             and len(keep_targets) == len(self.targets)
