@@ -36,6 +36,7 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 
 import clarabel
 import numpy as np
@@ -122,6 +123,16 @@ def dense_to_csc(A: np.ndarray) -> sparse.csc_array:
     indptr = np.zeros(A.shape[1] + 1, dtype=np.int64)
     np.cumsum(np.bincount(cols, minlength=A.shape[1]), out=indptr[1:])
     return sparse.csc_array((A[rows, cols], rows, indptr), shape=A.shape)
+
+
+@lru_cache(maxsize=256)
+def _objective_matrix(n_inputs: int, slacks: int) -> sparse.csc_array:
+    """The QP's P: the identity on the inputs, zero on the slacks (cached: a filter
+    solves a few sizes over and over, and building a CSC array costs as much as a small
+    solve; Clarabel copies it, nothing writes to it)."""
+    indptr = np.r_[np.arange(n_inputs + 1), np.full(slacks, n_inputs)]
+    shape = (n_inputs + slacks, n_inputs + slacks)
+    return sparse.csc_array((np.ones(n_inputs), np.arange(n_inputs), indptr), shape=shape)
 
 
 def _rows(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -328,10 +339,7 @@ class SafetyFilter:
         b[soc] = self.u_max
         cones = [clarabel.NonnegativeConeT(r + slacks)] if slacks else []
         cones += [clarabel.SecondOrderConeT(3)] * (k + n_robots)
-        P = sparse.csc_array(
-            (np.ones(n2), np.arange(n2), np.r_[np.arange(n2 + 1), np.full(slacks, n2)]),
-            shape=(n2 + slacks, n2 + slacks),
-        )
+        P = _objective_matrix(n2, slacks)
         q = np.concatenate([-u_des.ravel(), np.full(slacks, SLACK_PENALTY)])
         A = dense_to_csc(A)
         try:

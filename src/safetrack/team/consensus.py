@@ -68,6 +68,7 @@ from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
+from scipy.linalg import lapack
 
 from safetrack.estimation.belief import Belief
 from safetrack.estimation.ekf import (
@@ -76,6 +77,7 @@ from safetrack.estimation.ekf import (
     observer_covariances,
     target_information,
 )
+from safetrack.team import compiled
 
 
 @dataclass(frozen=True)
@@ -250,32 +252,35 @@ def _schur(omega, vector, keep, drop, definite: bool = False):
     For a prior pair (``definite``: positive definite) it is the marginal's exact
     information; for a novel pair, what the readings say of ``keep`` with ``drop``
     unknown, never more than they say jointly (pseudo-inverse: readings need not inform
-    every dropped row)."""
-    if not definite and drop.size:
-        # A dropped row with no information adds nothing (the pseudo-inverse below cuts
-        # it): a novel pair informs few robots, so most of its dropped rows are zero.
-        drop = drop[np.any(omega[drop] != 0, axis=1)]
-    if drop.size == 0:
-        return _block(omega, keep, keep), vector[keep]
-    cross = _block(omega, keep, drop)
-    block = _block(omega, drop, drop)
+    every dropped row, and a dropped robot the readings hardly inform has a block of
+    rounding noise, which must count as zero). The gathering and the products are
+    compiled (:mod:`safetrack.team.compiled`); the solve is LAPACK's gesv, as
+    ``np.linalg.solve``'s, without its per-call cost."""
+    marginal, marginal_vector, block, rhs = compiled.gather(omega, vector, keep, drop, definite)
+    if block.size == 0:
+        return marginal, marginal_vector
+    k = keep.size
     if definite:
-        solved = np.linalg.solve(block, np.column_stack([cross.T, vector[drop]]))
-        gain, shift = solved[:, :-1], solved[:, -1]
+        _, _, solved, info = lapack.dgesv(block, rhs)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"a prior pair's dropped block is singular ({info})")
+        gain, shift = np.ascontiguousarray(solved[:, :k]), solved[:, k]
     else:
-        # Pseudo-inverse with a cut relative to the whole matrix: a dropped robot the
-        # readings hardly inform has a block of rounding noise, which must count as zero.
-        values, vectors = np.linalg.eigh(block)
-        informed = values > 1e-9 * np.abs(omega).max()
-        solve = (vectors[:, informed] / values[informed]) @ vectors[:, informed].T
-        gain, shift = solve @ cross.T, solve @ vector[drop]
-    marginal = _block(omega, keep, keep) - cross @ gain
-    return 0.5 * (marginal + marginal.T), vector[keep] - cross @ shift
+        inverse = compiled.pseudo_inverse(block, np.abs(omega).max())
+        gain, shift = inverse @ rhs[:, :k], inverse @ rhs[:, k]
+    return compiled.reduce(marginal, marginal_vector, rhs, gain, shift)
 
 
-def _block(matrix, rows, columns):
-    """matrix[np.ix_(rows, columns)], in a third of its time (two takes)."""
-    return matrix.take(rows, axis=0).take(columns, axis=1)
+def warm_up() -> None:
+    """Compile (or load from the cache) the kernels of :mod:`safetrack.team.compiled` for
+    the argument types a round passes them (vectors computed here, and received: read-only
+    arrays), so that a node pays for it before the clock starts."""
+    omega = 2.0 * np.eye(4)
+    keep, drop = _split((0, 1), (0,))
+    for vector in (np.ones(4), np.frombuffer(np.ones(4).tobytes())):
+        for definite in (True, False):
+            _schur(omega, vector, keep, drop, definite)
+    compiled.add_block(omega, np.ones(4), keep, 1.0, np.eye(2), np.ones(2))
 
 
 def _rows(ids) -> np.ndarray:
@@ -350,18 +355,19 @@ def _fix_rows(theirs: tuple, robots: tuple) -> tuple[np.ndarray, np.ndarray]:
     return into, take
 
 
-def _replace_marginal(omega, vector, robots, neighbour, weights, priors):
+def _replace_marginal(omega, vector, robots, neighbour, weights, priors) -> None:
     """One neighbour's robot-block prior fused into this robot's (``team.horizon``, where
-    the two hold different robots): covariance intersection (``weights``: this robot's
-    running weight, the neighbour's) of the two marginals over the robots both hold (C),
-    put in place of this robot's marginal keeping its conditional of the other robots (R)
-    given those: in information form the conditional is (Omega_RR, Omega_RC, q_R), so the
-    replacement adds (fused - own marginal) to Omega_CC and q_C, the marginals being Schur
-    complements. A robot the neighbour lacks is then not averaged with nothing (which
-    would shrink its information every round)."""
+    the two hold different robots), in place: covariance intersection (``weights``: this
+    robot's running weight, the neighbour's) of the two marginals over the robots both
+    hold (C), put in place of this robot's marginal keeping its conditional of the other
+    robots (R) given those: in information form the conditional is (Omega_RR, Omega_RC,
+    q_R), so the replacement adds (fused - own marginal) to Omega_CC and q_C, the
+    marginals being Schur complements. A robot the neighbour lacks is then not averaged
+    with nothing (which would shrink its information every round). Both marginals are
+    symmetric, so omega stays so."""
     common = _common(robots, neighbour.robots)
     if not common:
-        return omega, vector
+        return
     c, rest = _split(robots, common)
     own_omega, own_vector = _schur(omega, vector, c, rest, definite=True)
     their_omega, their_vector = _marginal(neighbour, "prior_robots", common, definite=True)
@@ -371,10 +377,8 @@ def _replace_marginal(omega, vector, robots, neighbour, weights, priors):
     if priors == "determinant":  # the pair's optimum, neighbour by neighbour
         w = determinant_weights(np.stack([own_omega, their_omega])[:, None], w[:, None])[:, 0]
     w = w / w.sum()
-    omega, vector = omega.copy(), vector.copy()
-    omega[np.ix_(c, c)] += w[1] * (their_omega - own_omega)  # = w0 own + w1 theirs - own
-    vector[c] += w[1] * (their_vector - own_vector)
-    return 0.5 * (omega + omega.T), vector
+    # = w0 own + w1 theirs - own on C
+    compiled.add_block(omega, vector, c, w[1], their_omega - own_omega, their_vector - own_vector)
 
 
 def determinant_weights(omegas, weights, iterations: int = 12, tol: float = 1e-6):
@@ -584,8 +588,7 @@ def _novel_combination(
             novel += ck * omega
             novel_vector += ck * vector
         else:
-            novel[np.ix_(rows, rows)] += ck * omega
-            novel_vector[rows] += ck * vector
+            compiled.add_block(novel, novel_vector, rows, ck, omega, vector)
         into, take = _fix_rows(state.robots, own.robots)
         fixes[into] += ck * state.novel_fixes[take]
         fixes_vector[into] += ck * state.novel_fixes_vector[take]
@@ -749,9 +752,9 @@ def _prior_average(
                 robots, np.stack([getattr(s, name) for s in states]), axes=1
             )
     else:  # neighbour by neighbour, with running weights
-        omega, vector, held = own.prior_robots, own.prior_robots_vector, w[0]
+        omega, vector, held = own.prior_robots.copy(), own.prior_robots_vector.copy(), w[0]
         for state, wk in zip(states[1:], w[1:], strict=True):
-            omega, vector = _replace_marginal(omega, vector, own.robots, state, (held, wk), priors)
+            _replace_marginal(omega, vector, own.robots, state, (held, wk), priors)
             held += wk
         arrays["prior_robots"], arrays["prior_robots_vector"] = omega, vector
     return arrays

@@ -151,17 +151,13 @@ class RobotNode:
         state changes (a throwaway Generator: the node's own stream is untouched)."""
         plan = self.planner.plan(self._problem(), np.random.default_rng(0))
         self.safety.filter(self.belief.robot_mean, self.belief.robot_cov, plan.controls)
+        if self.scenario.team.estimation == "consensus":
+            consensus.warm_up()
 
-    # -- configuration for the current team ---------------------------------------------
+    # -- configuration ------------------------------------------------------------------
     def _configure(self) -> None:
+        """What the scenario alone sets (once), then what the current team sets."""
         s = self.scenario
-        index = {g: i for i, g in enumerate(self.members)}
-        # gps_denied names robots by scenario index; the model counts state positions.
-        denied = [index[g] for g in s.model.gps_denied if g in index]
-        self.model = SystemModel.from_config(
-            s.model.model_copy(update={"gps_denied": denied}), s.dt
-        )
-        self.estimator = make_estimator(self.model)
         self.planner = get_planner(s.planner)
         # Under consensus the robots' beliefs differ: each keeps its share of a pair's
         # collision row (flood: every robot solves the same QP, the joint rows hold).
@@ -169,14 +165,30 @@ class RobotNode:
             s.safety, s.robots.u_max, shared=s.team.estimation == "consensus"
         )
         self.candidates = closed_loop_inputs(s.planner.candidates, s.robots.u_max)
-        self.hops = s.team.max_hops or max(len(self.members) - 1, 1)
-        self.position = index[self.robot]
         # parallel needs a finite sensing range; without one every robot interacts and
         # colour-parallel planning is the sequential one (reference 7.4).
         self.interaction = interaction_distance(s.model.sensing_range, self.candidates)
         self.planning = s.team.planning
         if self.planning == "parallel" and self.interaction is None:
             self.planning = "sequential"
+        self.model = None
+        self._configure_team()
+
+    def _configure_team(self) -> None:
+        """The model (its GPS-denied robots by state position), the robot's own position
+        and the hop bound, for the robots held now (after a loss or a horizon change:
+        only what the members set, since a rehorizon changes them most steps)."""
+        s = self.scenario
+        index = {g: i for i, g in enumerate(self.members)}
+        # gps_denied names robots by scenario index; the model counts state positions.
+        denied = [index[g] for g in s.model.gps_denied if g in index]
+        if self.model is None or self.model.gps_denied != frozenset(denied):
+            self.model = SystemModel.from_config(
+                s.model.model_copy(update={"gps_denied": denied}), s.dt
+            )
+            self.estimator = make_estimator(self.model)
+        self.hops = s.team.max_hops or max(len(self.members) - 1, 1)
+        self.position = index[self.robot]
         if self.planning == "parallel" and s.team.max_hops is None:
             # A choice must reach the robots within the interaction distance D; on a
             # connected team a hop covers about half the radio range or more.
@@ -217,7 +229,7 @@ class RobotNode:
         self.history = []  # (states over the old team)
         self.packets.pop(robot, None)
         self.choices.pop(robot, None)
-        self._configure()
+        self._configure_team()
 
     # -- sub-rounds -----------------------------------------------------------------------
     def _round(self, event: Round) -> Broadcast:
@@ -725,7 +737,7 @@ class RobotNode:
         self.gps_used = carry(self.gps_used, True).astype(bool)
         self.gate.rejected_in_row = carry(self.gate.rejected_in_row, 0).astype(int)
         self.members, self.targets = members, targets
-        self._configure()
+        self._configure_team()
 
     def _report(self, estimate_ms: float, screened) -> Report:
         b = self.belief
