@@ -102,12 +102,20 @@ def _whole_rounds(problem, fixed, order) -> tuple[np.ndarray, ObjectiveValues]:
     n, c = xhat.shape[0], U.shape[0]
     chosen = np.full(n, -1)
     objective = problem.objective()
-    # Every position a robot can take this decision: its C candidates, then (index C)
-    # where it stands until its round. The targets' information from each, computed once.
+    # Every position a robot with a round can take this decision: its C candidates, then
+    # (index C) where it stands until its round. The targets' information from each,
+    # computed once (only where it stands for the robots without a round: in team mode a
+    # robot runs the rounds of the few robots that decide before it).
     positions = np.concatenate([xhat[:, None, :] + U, xhat[:, None, :]], axis=1)
-    information = objective.target_pair_information(positions)  # (N, C+1, M, 2, 2)
+    deciding = sorted(set(order))
+    row = {i: k for k, i in enumerate(deciding)}
+    information = objective.target_pair_information(positions[deciding])  # (K, C+1, M, 2, 2)
+    if len(deciding) == n:
+        standing = information[:, c]
+    else:
+        standing = objective.target_pair_information(xhat)  # (N, M, 2, 2)
     # The targets' information matrices at the current configuration q (M, 2, 2).
-    posterior = objective.target_prior_information + information[:, c].sum(axis=0)
+    posterior = objective.target_prior_information + standing.sum(axis=0)
     q = xhat.copy()  # the configuration of the current round
     moving = objective.fixed_robot_trace is None  # does the robot block depend on q?
     if moving:
@@ -128,7 +136,7 @@ def _whole_rounds(problem, fixed, order) -> tuple[np.ndarray, ObjectiveValues]:
             posterior,
             i,
             W_i,
-            information[i][offered],
+            information[row[i]][offered],
             moving,
             robot_scale,
             objective.weight_robots,

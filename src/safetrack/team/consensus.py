@@ -332,9 +332,7 @@ def _targets_on(state: InformationState, targets) -> tuple[dict, np.ndarray]:
     which it holds."""
     if state.targets == targets:
         return {name: getattr(state, name) for name in _TARGET_PAIRS}, np.ones(len(targets), bool)
-    theirs = {t: k for k, t in enumerate(state.targets)}
-    holds = np.array([t in theirs for t in targets], dtype=bool)
-    take = [theirs[t] for t in targets if t in theirs]
+    holds, take = _target_rows(state.targets, targets)
     out = {}
     for name in _TARGET_PAIRS:
         value = getattr(state, name)
@@ -342,6 +340,17 @@ def _targets_on(state: InformationState, targets) -> tuple[dict, np.ndarray]:
         full[holds] = value[take]
         out[name] = full
     return out, holds
+
+
+@lru_cache(maxsize=4096)
+def _target_rows(theirs: tuple, targets: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """Which of ``targets`` a neighbour holding ``theirs`` holds, and at which of its rows
+    (cached, as :func:`_split`)."""
+    index = {t: k for k, t in enumerate(theirs)}
+    holds = np.array([t in index for t in targets], dtype=bool)
+    take = np.array([index[t] for t in targets if t in index], dtype=int)
+    holds.flags.writeable = take.flags.writeable = False
+    return holds, take
 
 
 @lru_cache(maxsize=4096)

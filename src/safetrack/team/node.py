@@ -663,22 +663,23 @@ class RobotNode:
         b = self.belief
         me = b.robot_mean[self.position]
 
-        def near(mean, cov) -> bool:
-            """Within the horizon, and known to within it: a body whose position variance
-            exceeds horizon^2 (an unobserved target at its prior) is not known to be near
-            at all."""
-            gap = mean[:2] - me
-            return float(gap @ gap) <= horizon**2 and np.trace(cov[:2, :2]) <= horizon**2
+        def near(means, covs) -> np.ndarray:
+            """Which bodies (means (K, >= 2), covariances (K, >= 2, >= 2)) are within
+            the horizon, and known to within it: a body whose position variance exceeds
+            horizon^2 (an unobserved target at its prior) is not known to be near at
+            all."""
+            gap = means[:, :2] - me
+            within = np.einsum("ki,ki->k", gap, gap) <= horizon**2
+            return within & (covs[:, 0, 0] + covs[:, 1, 1] <= horizon**2)
 
-        robot_block = lambda cov, k: cov[2 * k : 2 * k + 2, 2 * k : 2 * k + 2]  # noqa: E731
-        keep = [
-            k
-            for k, r in enumerate(self.members)
-            if r == self.robot or near(b.robot_mean[k], robot_block(b.robot_cov, k))
-        ]
-        keep_targets = [
-            k for k in range(len(self.targets)) if near(b.target_mean[k], b.target_cov[k])
-        ]
+        def robot_blocks(cov) -> np.ndarray:  # (R, 2, 2) of a robot block (2R, 2R)
+            n = cov.shape[0] // 2
+            return cov.reshape(n, 2, n, 2)[np.arange(n), :, np.arange(n)]
+
+        close = near(b.robot_mean, robot_blocks(b.robot_cov))
+        close[self.position] = True
+        keep = np.flatnonzero(close).tolist()
+        keep_targets = np.flatnonzero(near(b.target_mean, b.target_cov)).tolist()
         added: dict[int, tuple] = {}
         added_targets: dict[int, tuple] = {}
         for record in sorted(heard, key=lambda r: r.origin):
@@ -686,20 +687,23 @@ class RobotNode:
             if lacking:  # the neighbour's belief in moments (only when it is needed)
                 cov = np.linalg.inv(record.prior_robots)
                 mean = (cov @ record.prior_robots_vector).reshape(-1, 2)
-            for k, r in enumerate(record.members):
-                if r not in lacking:
-                    continue
-                new = r not in self.members and r not in self.gone and r not in added
-                if new and near(mean[k], robot_block(cov, k)):
-                    added[r] = (mean[k], robot_block(cov, k))
+                blocks = robot_blocks(cov)
+                close = near(mean, blocks)
+                for k, r in enumerate(record.members):
+                    if r in lacking and close[k]:
+                        added[r] = (mean[k], blocks[k])
             held = set(self.targets) | set(added_targets)
             lacking_targets = [k for k, t in enumerate(record.targets) if t not in held]
             if lacking_targets:  # (one batched inverse)
                 t_covs = np.linalg.inv(record.prior_targets[lacking_targets])
-            for k, t_cov in zip(lacking_targets, t_covs if lacking_targets else (), strict=True):
-                t_mean = t_cov @ record.prior_targets_vector[k]
-                if near(t_mean, t_cov):
-                    added_targets[record.targets[k]] = (t_mean, t_cov)
+                vectors = record.prior_targets_vector[lacking_targets]
+                t_means = np.array([c @ v for c, v in zip(t_covs, vectors, strict=True)])
+                close = near(t_means, t_covs)
+                for k, t_mean, t_cov, c in zip(
+                    lacking_targets, t_means, t_covs, close, strict=True
+                ):
+                    if c:
+                        added_targets[record.targets[k]] = (t_mean, t_cov)
         if (
             len(keep) == len(self.members)
             and len(keep_targets) == len(self.targets)
