@@ -183,15 +183,19 @@ def _local_rounds(problem, fixed, order) -> tuple[np.ndarray, ObjectiveValues]:
     positions = np.concatenate([xhat[:, None, :] + U, xhat[:, None, :]], axis=1)
     gaps = objective.target_positions[None] - xhat[:, None]  # (N, M, 2)
     near_targets = [np.flatnonzero(row) for row in np.einsum("nmk,nmk->nm", gaps, gaps) <= reach2]
-    # Each robot's information for its near targets from each of its positions, and the
-    # targets' information matrices at the current configuration.
-    information = {}
+    # Each deciding robot's information for its near targets from each of its positions
+    # (the others': only where they stand, in one batch), and the targets' information
+    # matrices at the current configuration.
+    deciding = set(order)
+    information = {
+        i: objective.target_pair_information(positions[i][:, None, :], near_targets[i])[:, 0]
+        for i in sorted(deciding)
+    }  # (C+1, T_i, 2, 2)
+    standing = objective.target_pair_information(xhat) if len(deciding) < n else None
     posterior = objective.target_prior_information.copy()
     for i in range(n):
-        information[i] = objective.target_pair_information(
-            positions[i][:, None, :], near_targets[i]
-        )[:, 0]  # (C+1, T_i, 2, 2)
-        posterior[near_targets[i]] += information[i][c]
+        here = information[i][c] if i in deciding else standing[i, near_targets[i]]
+        posterior[near_targets[i]] += here
     moving = objective.fixed_robot_trace is None
     if moving:
         inverse = np.linalg.inv(objective.robot_information(q[None])[0])
