@@ -651,6 +651,36 @@ def test_a_marginal_in_information_form_is_the_schur_complement():
     assert np.linalg.eigvalsh(novel[np.ix_(keep, keep)] - reduced).min() > -1e-12
 
 
+def test_a_neighbours_prior_replaces_the_marginal_on_the_robots_both_hold():
+    """_replace_marginal (team.horizon), in place: afterwards the robot's marginal over
+    the robots both hold is the covariance intersection w0 own + w1 theirs of the two
+    marginals (each the inverse of its covariance's sub-block), and its conditional of
+    the robot the neighbour lacks given those is unchanged (Omega_RR, Omega_RC, q_R)."""
+    rng = np.random.default_rng(5)
+    own = dataclasses.replace(random_state(rng, 0), robots=(0, 1, 3))
+    theirs = dataclasses.replace(random_state(rng, 1), robots=(0, 1, 2))
+    omega, vector = own.prior_robots.copy(), own.prior_robots_vector.copy()
+    consensus._replace_marginal(omega, vector, own.robots, theirs, (0.9, 0.6), "metropolis")
+    both, rest = np.arange(4), np.array([4, 5])  # robots 0 and 1 are rows 0-3 in both
+
+    def marginal(information, information_vector):
+        cov = np.linalg.inv(information)
+        inverse = np.linalg.inv(cov[np.ix_(both, both)])
+        return inverse, inverse @ (cov @ information_vector)[both]
+
+    own_marginal = marginal(own.prior_robots, own.prior_robots_vector)
+    their_marginal = marginal(theirs.prior_robots, theirs.prior_robots_vector)
+    fused = marginal(omega, vector)
+    for k in range(2):
+        expected = 0.6 * own_marginal[k] + 0.4 * their_marginal[k]
+        np.testing.assert_allclose(fused[k], expected, rtol=1e-10)
+    np.testing.assert_array_equal(omega, omega.T)
+    for rows, columns in ((rest, rest), (rest, both)):
+        block = np.ix_(rows, columns)
+        np.testing.assert_array_equal(omega[block], own.prior_robots[block])
+    np.testing.assert_array_equal(vector[rest], own.prior_robots_vector[rest])
+
+
 def test_with_a_horizon_a_robot_holds_only_what_is_near_and_stays_consistent():
     """team.horizon: every robot's belief holds itself and only bodies whose estimate was
     within the horizon at its last step (so within it plus a step's motion now); fewer
