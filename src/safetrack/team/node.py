@@ -698,12 +698,8 @@ class RobotNode:
                 t_covs = np.linalg.inv(record.prior_targets[lacking_targets])
                 vectors = record.prior_targets_vector[lacking_targets]
                 t_means = np.array([c @ v for c, v in zip(t_covs, vectors, strict=True)])
-                close = near(t_means, t_covs)
-                for k, t_mean, t_cov, c in zip(
-                    lacking_targets, t_means, t_covs, close, strict=True
-                ):
-                    if c:
-                        added_targets[record.targets[k]] = (t_mean, t_cov)
+                for k in np.flatnonzero(near(t_means, t_covs)):
+                    added_targets[record.targets[lacking_targets[k]]] = (t_means[k], t_covs[k])
         if (
             len(keep) == len(self.members)
             and len(keep_targets) == len(self.targets)
