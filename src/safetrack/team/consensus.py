@@ -264,6 +264,8 @@ def _schur(omega, vector, keep, drop, definite: bool = False):
         _, _, solved, info = lapack.dgesv(block, rhs)
         if info != 0:
             raise np.linalg.LinAlgError(f"a prior pair's dropped block is singular ({info})")
+        # (gesv answers in Fortran order: made C so that the kernel has one signature,
+        # the one consensus.warm_up compiles)
         gain, shift = np.ascontiguousarray(solved[:, :k]), solved[:, k]
     else:
         inverse = compiled.pseudo_inverse(block, np.abs(omega).max())
