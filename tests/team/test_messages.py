@@ -42,10 +42,10 @@ RECORDS = [
         7,
         [0, 2],
         [0],
-        [[1.0, 2.0], [3.0, 4.0]],
-        [[1.0, 0.0], [0.0, 1.0]],
-        [[1.0, 2.0]],
-        [[[1.0, 0.0], [0.0, 1.0]]],
+        np.array([[1.0, 2.0], [3.0, -0.0]]),
+        np.diag([1.0, 1e-300, 2.0, np.pi]),
+        np.array([[1.0, 2.0]]),
+        np.array([[[1.0, 0.0], [0.0, 1.0]]]),
         3.0,
         4,
         [True, False],
@@ -55,9 +55,25 @@ RECORDS = [
 ]
 
 
+def same(a, b) -> bool:
+    """Records equal field by field, arrays bit for bit (shape included)."""
+    if type(a) is not type(b):
+        return False
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            if not (isinstance(y, np.ndarray) and x.shape == y.shape):
+                return False
+            if x.tobytes() != y.tobytes():
+                return False
+        elif x != y:
+            return False
+    return True
+
+
 @pytest.mark.parametrize("record", RECORDS, ids=lambda r: type(r).__name__)
 def test_round_trip_is_exact(record):
-    assert decode(encode(record)) == record  # floats are IEEE doubles on the wire
+    assert same(decode(encode(record)), record)  # floats are IEEE doubles on the wire
 
 
 def test_wire_form_is_plain_and_versioned():

@@ -63,7 +63,8 @@ def test_a_node_fed_its_events_reproduces_its_belief():
     for event, answer in zip(recording.events, recording.answers, strict=True):
         (again,) = replay.handle(event)
         if isinstance(answer, Report):
-            assert again.robot_mean == answer.robot_mean and again.target_cov == answer.target_cov
+            assert again.robot_mean.tobytes() == answer.robot_mean.tobytes()
+            assert again.target_cov.tobytes() == answer.target_cov.tobytes()
         else:
             fields = {k: v for k, v in again.__dict__.items() if not k.endswith("_ms")}
             assert fields == {k: v for k, v in answer.__dict__.items() if not k.endswith("_ms")}

@@ -66,8 +66,11 @@ team), then, unless ``scenario.sense_before_moving`` is off, step 0: items 3 and
 from __future__ import annotations
 
 import dataclasses
+import math
+import types
+import typing
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache, lru_cache
 from typing import Any
 
 import msgpack
@@ -76,8 +79,9 @@ import numpy as np
 from safetrack.errors import SafetrackError
 
 # 2: Report carries the GPS screen (reference 8); 3: Consensus, Turn, arrays (7.4);
-# 4: sparse symmetric arrays; 8: Consensus.lag
-VERSION = 8
+# 4: sparse symmetric arrays; 8: Consensus.lag; 9: Report.rejected, Report's belief as
+# arrays, every field type-checked
+VERSION = 9
 
 
 class MessageError(SafetrackError):
@@ -220,14 +224,16 @@ class Report:
     step: int
     members: list[int]  # the robots its belief holds, in state order
     targets: list[int]  # the targets its belief holds, in state order
-    robot_mean: list[list[float]]
-    robot_cov: list[list[float]]
-    target_mean: list[list[float]]
-    target_cov: list[list[list[float]]]
+    robot_mean: np.ndarray  # (R, 2) m
+    robot_cov: np.ndarray  # (2R, 2R) m^2
+    target_mean: np.ndarray  # (T, d)
+    target_cov: np.ndarray  # (T, d, d)
     estimate_ms: float
     packets: int  # packets of this step it updated with (its own included)
     gps_used: list[bool]  # per member: its fix of this step reached the update
     gps_rejected: list[bool]  # per member: its gate rejected that fix
+    # what this robot dropped since its last Report, by reason (see REJECTIONS)
+    rejected: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -255,8 +261,22 @@ RECORDS = {
         Ack,
     )
 }
-_NESTED = {"inbox", "records", "readings"}  # fields that hold records
+# Fields that hold records, and the kinds each may hold: what robots send each other in
+# an inbox or a broadcast, one Packet in a Sensed (so nesting is one level deep).
+_BETWEEN_ROBOTS = frozenset({"Packet", "Choice", "Turn", "Consensus"})
+_NESTED = {"inbox": _BETWEEN_ROBOTS, "records": _BETWEEN_ROBOTS, "readings": {"Packet"}}
 _DTYPE = "<f8"
+# The most doubles one array may hold, and its most dimensions: a record's arrays are
+# information matrices and vectors of at most a few hundred bodies, so anything larger
+# is refused before it is allocated.
+MAX_ARRAY = 1 << 22
+MAX_DIMS = 3
+MAX_PAYLOAD = 64 << 20  # bytes of one encoded record
+# Why a node or the world drops what it receives (network.csv, summary.json).
+REJECTIONS = ("undecodable", "out of phase", "bad record", "wrong sender", "failed")
+# What the world sends a robot node, and what a node answers it.
+WORLD_EVENTS = frozenset({"Briefing", "Round", "EndPhase", "Sensed", "Lost", "Stop"})
+NODE_REPLIES = frozenset({"Broadcast", "Action", "Report", "Ack"})
 
 
 # Fields that hold symmetric matrices (or stacks of them): sent as upper triangles.
@@ -290,26 +310,58 @@ def _array_to_wire(value: np.ndarray, symmetric: bool) -> dict:
 
 
 def _array_from_wire(value: Any) -> np.ndarray:
+    """An array off the wire, its size checked against what its shape says before any
+    allocation (a shape cannot ask for more memory than the bytes sent justify, beyond
+    :data:`MAX_ARRAY` doubles); finite entries only."""
     if not isinstance(value, dict) or value.get("dtype") != _DTYPE:
         raise MessageError(f"not an array of {_DTYPE}: {type(value).__name__}")
-    try:
-        shape = [int(k) for k in value["shape"]]
-        data = np.frombuffer(value["data"], dtype=_DTYPE)
-        if not value.get("symmetric", False):
-            return data.reshape(shape)
+    if not set(value) <= {"dtype", "shape", "data", "symmetric", "index"}:
+        raise MessageError(f"array: unknown keys {sorted(set(value) - {'dtype', 'shape'})}")
+    shape, data, symmetric = value.get("shape"), value.get("data"), value.get("symmetric", False)
+    if (
+        not isinstance(shape, list)
+        or not 1 <= len(shape) <= MAX_DIMS
+        or not all(_is_int(k) and 0 <= k <= MAX_ARRAY for k in shape)
+    ):
+        raise MessageError(f"array: bad shape {shape!r}")
+    if not isinstance(data, bytes) or not isinstance(symmetric, bool):
+        raise MessageError("array: data must be bytes, symmetric a boolean")
+    if math.prod(shape) > MAX_ARRAY:
+        raise MessageError(f"array: {math.prod(shape)} entries, more than {MAX_ARRAY}")
+    if len(data) % 8:
+        raise MessageError("array: data is not a whole number of doubles")
+    values = np.frombuffer(data, dtype=_DTYPE)
+    if not symmetric:
+        if "index" in value or values.size != math.prod(shape):
+            raise MessageError(f"array: {values.size} doubles for shape {shape}")
+        out = values.reshape(shape)
+    else:
+        if len(shape) < 2 or shape[-1] != shape[-2]:
+            raise MessageError(f"array: a symmetric array's shape {shape} is not (..., n, n)")
         n = shape[-1]
-        rows, cols = _triangle(n)
+        stacked = math.prod(shape[:-2])
+        size = stacked * n * (n + 1) // 2
         if "index" in value:
-            upper = np.zeros(int(np.prod(shape[:-2], dtype=int)) * rows.size)
-            upper[np.frombuffer(value["index"], dtype=_INDEX)] = data
-            data = upper
-        upper = data.reshape(*shape[:-2], rows.size)
+            index = value["index"]
+            if not isinstance(index, bytes) or len(index) != 4 * values.size:
+                raise MessageError("array: an index must hold one uint32 per double")
+            positions = np.frombuffer(index, dtype=_INDEX)
+            if positions.size and int(positions.max()) >= size:
+                raise MessageError("array: an index points outside the array")
+            upper = np.zeros(size)
+            upper[positions] = values
+        elif values.size != size:
+            raise MessageError(f"array: {values.size} doubles for symmetric shape {shape}")
+        else:
+            upper = values
+        rows, cols = _triangle(n)
+        upper = upper.reshape(*shape[:-2], rows.size)
         out = np.empty(shape)
         out[..., rows, cols] = upper
         out[..., cols, rows] = upper
-        return out
-    except (KeyError, TypeError, ValueError, IndexError) as error:
-        raise MessageError(f"not an array: {error}") from None
+    if not np.isfinite(out).all():
+        raise MessageError("array: entries must be finite")
+    return out
 
 
 def _array_fields(cls) -> set[str]:
@@ -331,33 +383,123 @@ def to_wire(record: Any) -> dict:
     return out
 
 
-def from_wire(data: Any) -> Any:
-    if not isinstance(data, dict) or data.get("v") != VERSION or data.get("kind") not in RECORDS:
+def from_wire(data: Any, kinds: typing.Collection[str] | None = None) -> Any:
+    """The record a plain map holds, every field checked against its declared type
+    (``kinds``: the record kinds allowed here; default any). Numbers inside lists must be
+    finite; a lone float field (telemetry such as a failed solve's slack) may be NaN."""
+    if (
+        not isinstance(data, dict)
+        or data.get("v") != VERSION
+        or not isinstance(data.get("kind"), str)
+        or data["kind"] not in RECORDS
+    ):
         kind = data.get("kind") if isinstance(data, dict) else type(data).__name__
         version = data.get("v") if isinstance(data, dict) else None
         raise MessageError(f"not a version-{VERSION} safetrack message: {kind!r} v{version}")
-    cls = RECORDS[data["kind"]]
+    name = data["kind"]
+    if kinds is not None and name not in kinds:
+        raise MessageError(f"a {name} is not allowed here (only {', '.join(sorted(kinds))})")
+    cls = RECORDS[name]
     values = {k: v for k, v in data.items() if k not in ("kind", "v")}
-    for name in _NESTED & values.keys():
-        value = values[name]
-        values[name] = (
-            [from_wire(r) for r in value] if isinstance(value, list) else from_wire(value)
-        )
-    for name in _array_fields(cls) & values.keys():
-        values[name] = _array_from_wire(values[name])
+    hints = _hints(cls)
+    unknown = sorted(set(values) - hints.keys(), key=str)
+    if unknown:
+        raise MessageError(f"{name}: unknown field {unknown[0]!r}")
+    for key, value in values.items():
+        if key in _NESTED:
+            allowed = _NESTED[key]
+            if hints[key] is list:
+                if not isinstance(value, list):
+                    raise MessageError(f"{name}.{key}: must be a list of records")
+                values[key] = [from_wire(r, allowed) for r in value]
+            else:
+                values[key] = from_wire(value, allowed)
+        elif hints[key] is np.ndarray:
+            values[key] = _array_from_wire(value)
+        elif not _checker(hints[key])(value):
+            raise MessageError(f"{name}.{key}: not a {_type_name(hints[key])}")
     try:
         return cls(**values)
     except TypeError as error:
-        raise MessageError(f"{data['kind']}: {error}") from None
+        raise MessageError(f"{name}: {error}") from None
+
+
+@cache
+def _hints(cls) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+_NUMBERS = frozenset({float, int})  # (msgpack may carry an integral float as an integer)
+
+
+def _finite_numbers(values: Any) -> bool:
+    """A list of finite numbers (no booleans). Reports carry tens of thousands, so the
+    types are read in one pass and finiteness from an exact sum, element by element only
+    when that sum is not finite."""
+    if type(values) is not list or not set(map(type, values)) <= _NUMBERS:
+        return False
+    try:
+        if math.isfinite(math.fsum(values)):
+            return True
+    except (OverflowError, ValueError):  # (a sum of finite numbers too large, or inf - inf)
+        pass
+    return all(map(math.isfinite, values))
+
+
+def _list_of(check):
+    return lambda v: type(v) is list and all(map(check, v))
+
+
+@cache
+def _checker(hint: Any):
+    """A function telling whether a decoded value has the declared type ``hint``. Numbers
+    inside lists must be finite; a lone float (telemetry) may be NaN."""
+    if hint is Any:
+        return lambda v: True
+    if hint is int:
+        return _is_int
+    if hint is float:
+        return lambda v: type(v) in _NUMBERS
+    if hint in (str, bool, dict):
+        return lambda v: isinstance(v, hint)
+    if hint is type(None):
+        return lambda v: v is None
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (types.UnionType, typing.Union):
+        checks = [_checker(a) for a in args]
+        return lambda v: any(check(v) for check in checks)
+    if origin is list and args[0] is float:
+        return _finite_numbers
+    if origin is list and args[0] is int:
+        return lambda v: type(v) is list and all(type(x) is int for x in v)
+    if origin is list:
+        return _list_of(_checker(args[0]))
+    if origin is dict:
+        key, item = map(_checker, args)
+        return lambda v: isinstance(v, dict) and all(key(k) and item(x) for k, x in v.items())
+    raise TypeError(f"no wire check for {hint}")
+
+
+def _type_name(hint: Any) -> str:
+    return getattr(hint, "__name__", None) if not typing.get_args(hint) else str(hint)
 
 
 def encode(record: Any) -> bytes:
     return msgpack.packb(to_wire(record), use_bin_type=True)
 
 
-def decode(payload: bytes) -> Any:
+def decode(payload: bytes, kinds: typing.Collection[str] | None = None) -> Any:
+    """The record ``payload`` holds (``kinds``: the record kinds allowed; default any);
+    :class:`MessageError` for anything else, never another exception."""
+    if not isinstance(payload, bytes | bytearray | memoryview) or len(payload) > MAX_PAYLOAD:
+        raise MessageError(f"not a message: more than {MAX_PAYLOAD} bytes, or not bytes")
     try:
-        data = msgpack.unpackb(payload, raw=False, strict_map_key=False)
-    except (msgpack.UnpackException, ValueError) as error:
+        # (map keys are field names: strings only, so no unhashable key gets built)
+        data = msgpack.unpackb(payload, raw=False)
+    except (msgpack.UnpackException, ValueError, TypeError) as error:
         raise MessageError(f"not msgpack: {error}") from None
-    return from_wire(data)
+    return from_wire(data, kinds)
