@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import Counter
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from safetrack.planning.candidates import closed_loop_inputs
 from safetrack.planning.greedy import interaction_colours, interaction_distance
 from safetrack.safety.cbf import SafetyFilter
 from safetrack.team import consensus
+from safetrack.team.checks import Team, check_between_robots, check_packet
 from safetrack.team.messages import (
     Ack,
     Action,
@@ -50,6 +52,7 @@ from safetrack.team.messages import (
     Stop,
     Turn,
 )
+from safetrack.team.protocol import Protocol, RecordError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,13 +114,35 @@ class RobotNode:
         self._new_step(0)
         self._configure()
         self.gate = GpsGate(self.scenario.gps, self.model.gps_var, len(self.members))
+        self.protocol = Protocol(consensus=self.scenario.team.estimation == "consensus")
+        self.sizes = Team(
+            robots=len(briefing.members),
+            targets=len(self.targets),
+            target_dim=self.belief.target_mean.shape[1],
+            candidates=len(self.candidates),
+            robot_z=len(self.model.robot_sensor.angular),
+            target_z=len(self.model.target_sensor.angular),
+            consensus_lag=self.scenario.team.consensus_lag,
+        )
+        # What it dropped since its last Report, by reason (messages.REJECTIONS).
+        self.rejected: Counter[str] = Counter()
         # Per member: its fix reached this robot's last update (the next plan counts the
         # others as without GPS; see estimation.planning_model).
         self.gps_used = np.ones(len(self.members), dtype=bool)
 
     # -- the one entry point ------------------------------------------------------------
     def handle(self, event) -> list:
-        """One event in, the messages to send out (for world events: one answer)."""
+        """One event in, the messages to send out (for world events: one answer).
+
+        An event out of order (:mod:`safetrack.team.protocol`) or whose readings do not
+        fit the team raises :class:`~safetrack.team.protocol.ProtocolError` and changes
+        nothing; a record of an inbox that does not fit is dropped and counted."""
+        if isinstance(event, Sensed):
+            readings = event.readings
+            if readings.origin != self.robot or readings.step != event.step:
+                raise RecordError("Sensed: the readings are not this robot's of this step")
+            check_packet(readings, self.sizes)
+        self.protocol.advance(event)
         if isinstance(event, Round):
             return [self._round(event)]
         if isinstance(event, EndPhase):
@@ -144,6 +169,10 @@ class RobotNode:
         if isinstance(event, Stop):
             return []
         raise TypeError(f"robot node: unexpected event {type(event).__name__}")
+
+    def reject(self, reason: str) -> None:
+        """Count something its process dropped before it reached :meth:`handle`."""
+        self.rejected[reason] += 1
 
     def warm_up(self) -> None:
         """Plan and filter once on the prior and forget it: a fresh process then pays for
@@ -255,6 +284,11 @@ class RobotNode:
         """Keep what is new of this step, to relay it in the next sub-round (flooding)."""
         for record in inbox:
             if record.step != step or record.origin not in self.members:
+                continue
+            try:
+                check_between_robots(record, self.sizes)
+            except RecordError:
+                self.rejected["bad record"] += 1
                 continue
             if isinstance(record, Consensus):  # averaged, never relayed
                 self.heard.append(record)
@@ -746,15 +780,20 @@ class RobotNode:
             step=self.step,
             members=list(self.members),
             targets=list(self.targets),
-            robot_mean=b.robot_mean.tolist(),
-            robot_cov=b.robot_cov.tolist(),
-            target_mean=b.target_mean.tolist(),
-            target_cov=b.target_cov.tolist(),
+            robot_mean=b.robot_mean,
+            robot_cov=b.robot_cov,
+            target_mean=b.target_mean,
+            target_cov=b.target_cov,
             estimate_ms=estimate_ms,
             packets=len(self.packets),
             gps_used=screened.used.tolist(),
             gps_rejected=screened.rejected.tolist(),
+            rejected=self._take_rejected(),
         )
+
+    def _take_rejected(self) -> dict[str, int]:
+        counts, self.rejected = dict(self.rejected), Counter()
+        return counts
 
     def _measurements(self) -> Measurements:
         """The packets held, as the centralized loop's arrays: row i = member i's

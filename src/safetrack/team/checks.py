@@ -1,0 +1,158 @@
+"""What a record off the radio or a reply to the world must hold before it is used.
+
+The codec (:mod:`safetrack.team.messages`) checks every field's type; these functions check
+that a well-typed record fits the team it claims to speak of: its ids name robots and
+targets of the scenario, its sizes match the bodies it lists. Each raises
+:class:`~safetrack.team.protocol.RecordError` naming what does not fit; the caller drops the
+record and counts it, so nothing malformed enters a belief or the world's bookkeeping.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from safetrack.safety.cbf import ConnectivityMode, QPStatus
+from safetrack.team.messages import Action, Broadcast, Choice, Consensus, Packet, Report, Turn
+from safetrack.team.protocol import RecordError
+
+_QP_STATUSES = frozenset(s.value for s in QPStatus)
+_QP_MODES = frozenset(m.value for m in ConnectivityMode)
+
+
+@dataclass(frozen=True)
+class Team:
+    """The sizes a record is checked against (from the scenario)."""
+
+    robots: int  # N, robots named 0..N-1
+    targets: int  # M
+    target_dim: int  # d, 2 (position) or 4 (position and velocity)
+    candidates: int  # size of the candidate input set (reference 2.5)
+    robot_z: int = 2  # the robot sensor's reading size
+    target_z: int = 2  # the target sensor's reading size
+    consensus_lag: int = 0
+
+
+def _ids(values: list[int], count: int, what: str) -> None:
+    if any(not 0 <= v < count for v in values) or len(set(values)) != len(values):
+        raise RecordError(f"{what}: ids must be distinct, in 0..{count - 1}")
+
+
+def _rows(rows: list[list[float]], count: int, width: int, what: str) -> None:
+    if len(rows) != count or any(len(row) != width for row in rows):
+        raise RecordError(f"{what}: expected {count} rows of {width}")
+
+
+def check_packet(p: Packet, team: Team) -> None:
+    _ids([p.origin], team.robots, "Packet.origin")
+    if p.gps is not None and len(p.gps) != 2:
+        raise RecordError("Packet.gps: must be [x, y] or nil")
+    _ids(p.robot_ids, team.robots, "Packet.robot_ids")
+    if p.origin in p.robot_ids:
+        raise RecordError("Packet.robot_ids: a robot does not read itself")
+    _rows(p.robot_z, len(p.robot_ids), team.robot_z, "Packet.robot_z")
+    _ids(p.target_ids, team.targets, "Packet.target_ids")
+    _rows(p.target_z, len(p.target_ids), team.target_z, "Packet.target_z")
+    if p.u is not None and len(p.u) != 2:
+        raise RecordError("Packet.u: must be [ux, uy] or nil")
+
+
+def check_choice(c: Choice, team: Team) -> None:
+    _ids([c.origin], team.robots, "Choice.origin")
+    if not 0 <= c.candidate < team.candidates or len(c.u_des) != 2:
+        raise RecordError(f"Choice: candidate must be in 0..{team.candidates - 1}")
+
+
+def check_turn(t: Turn, team: Team) -> None:
+    _ids([t.origin], team.robots, "Turn.origin")
+    if not 0 <= t.colour < team.robots:
+        raise RecordError("Turn.colour: must be in 0..N-1")
+
+
+def _shape(array: np.ndarray, full: tuple[int, ...], what: str) -> None:
+    """A record's array has the shape of its bodies, or is empty (no pairs sent)."""
+    if array.shape != full and array.shape != (0,) * len(full):
+        raise RecordError(f"Consensus.{what}: shape {array.shape}, expected {full}")
+
+
+def check_consensus(c: Consensus, team: Team) -> None:
+    _ids([c.origin], team.robots, "Consensus.origin")
+    _ids(c.members, team.robots, "Consensus.members")
+    _ids(c.targets, team.targets, "Consensus.targets")
+    if c.round < 1 or c.degree < 0 or not 0 <= c.lag <= team.consensus_lag:
+        raise RecordError("Consensus: round, degree or lag out of range")
+    r2, t, d = 2 * len(c.members), len(c.targets), team.target_dim
+    for name in ("prior_robots", "novel_robots"):
+        _shape(getattr(c, name), (r2, r2), name)
+        _shape(getattr(c, f"{name}_vector"), (r2,), f"{name}_vector")
+    for name in ("prior_targets", "novel_targets"):
+        _shape(getattr(c, name), (t, d, d), name)
+        _shape(getattr(c, f"{name}_vector"), (t, d), f"{name}_vector")
+    k = c.novel_fixes.shape[0]
+    if c.novel_fixes.shape != (k, 2, 2) or c.novel_fixes_vector.shape != (k, 2):
+        raise RecordError("Consensus.novel_fixes: expected (K, 2, 2) and (K, 2)")
+    _ids(c.weight_robots, team.robots, "Consensus.weight_robots")
+    w = len(c.weight_robots)
+    if len(c.weights) != w or len(c.observed) != w:
+        raise RecordError("Consensus: one weight and one observed list per weight_robots entry")
+    for ids in c.observed:
+        _ids(ids, team.targets, "Consensus.observed")
+    if c.target_weights.ndim != 2 or c.target_weights.shape[0] not in (0, w):
+        raise RecordError("Consensus.target_weights: expected (0 or K, M)")
+    if c.target_weights.shape[0] and c.target_weights.shape[1] != t:
+        raise RecordError("Consensus.target_weights: one column per target")
+
+
+_BETWEEN_ROBOTS = {
+    Packet: check_packet,
+    Choice: check_choice,
+    Turn: check_turn,
+    Consensus: check_consensus,
+}
+
+
+def check_between_robots(record, team: Team) -> None:
+    """A record one robot sends others (the codec allows only these kinds there)."""
+    _BETWEEN_ROBOTS[type(record)](record, team)
+
+
+# -- replies to the world ------------------------------------------------------------------
+
+
+def check_broadcast(b: Broadcast, team: Team, step: int) -> None:
+    for record in b.records:
+        if record.step != step:
+            raise RecordError(f"Broadcast: a record of step {record.step} in step {step}")
+        check_between_robots(record, team)
+
+
+def check_action(a: Action) -> None:
+    if len(a.u) != 2 or len(a.u_des) != 2:
+        raise RecordError("Action: u and u_des must be [ux, uy]")
+    if a.qp_status not in _QP_STATUSES or a.qp_mode not in _QP_MODES:
+        raise RecordError(f"Action.qp_status: one of {', '.join(sorted(_QP_STATUSES))}")
+    if not (np.isfinite([a.plan_ms, a.safety_ms]).all() and a.plan_ms >= 0 <= a.safety_ms):
+        raise RecordError("Action: plan_ms and safety_ms must be finite, >= 0")
+
+
+def check_report(r: Report, team: Team) -> None:
+    _ids(r.members, team.robots, "Report.members")
+    if r.origin not in r.members:
+        raise RecordError("Report.members: must hold the robot itself")
+    _ids(r.targets, team.targets, "Report.targets")
+    n, t, d = len(r.members), len(r.targets), team.target_dim
+    for name, shape in (
+        ("robot_mean", (n, 2)),
+        ("robot_cov", (2 * n, 2 * n)),
+        ("target_mean", (t, d)),
+        ("target_cov", (t, d, d)),
+    ):
+        if getattr(r, name).shape != shape:
+            raise RecordError(f"Report.{name}: shape {getattr(r, name).shape}, expected {shape}")
+    if len(r.gps_used) != n or len(r.gps_rejected) != n:
+        raise RecordError("Report: one gps_used and gps_rejected entry per member")
+    if not np.isfinite(r.estimate_ms) or r.estimate_ms < 0 or r.packets < 0:
+        raise RecordError("Report: estimate_ms and packets must be finite, >= 0")
+    if any(v < 0 for v in r.rejected.values()):
+        raise RecordError("Report.rejected: counts must be >= 0")
