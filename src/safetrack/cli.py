@@ -117,10 +117,13 @@ def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
         if live is not None:
             live.close()
     write_run(result, out, animation=not args.no_animation, mcap=args.mcap)
+    ended = result.team.get("ended")
+    if ended is not None:  # the run stopped early, cleanly: its steps done are written
+        _stderr(f"safetrack: {ended}; wrote the {len(result.metrics) - 1} steps done")
     if not args.quiet:
         summary = json.loads((out / "summary.json").read_text())
         print(
-            f"{scenario.name}: {scenario.steps} steps -> {out}/  final squared error robots "
+            f"{scenario.name}: {summary['steps']} steps -> {out}/  final squared error robots "
             f"{summary['final']['sq_err_robots']:.3g} m², targets "
             f"{summary['final']['sq_err_targets']:.3g} m²; min true λ2 "
             f"{summary['min_lambda2']['true']:.3g}, min true distance "

@@ -770,7 +770,8 @@ def check_scenario(scenario: Scenario, where: str) -> None:
 
 def check_team(scenario: Scenario, n: int, fail) -> None:
     """Team-mode checks across fields (reference 7): failures name existing robots and steps
-    of the run, once each, and leave a robot alive; sequential planning is greedy's."""
+    of the run, once each (all of them may fail: the run then ends at that step);
+    sequential planning is greedy's."""
     killed: set[int] = set()
     for k, failure in enumerate(scenario.failures):
         if failure.robot >= n:
@@ -780,8 +781,6 @@ def check_team(scenario: Scenario, n: int, fail) -> None:
         if failure.robot in killed:
             fail(f"failures.{k}.robot: robot {failure.robot} is already listed as failing")
         killed.add(failure.robot)
-    if killed and len(killed) == n:
-        fail("failures: every robot would die; at least one must survive")
     planning = scenario.team.planning
     if planning in ("sequential", "parallel") and scenario.planner.kind != "greedy":
         fail(

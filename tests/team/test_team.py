@@ -176,9 +176,9 @@ def test_relay_scenario_survives_a_death_and_loss(tmp_path):
         ({"failures": [{"robot": 4, "step": 3}]}, [], "failures.0.robot: no robot 4"),
         ({"failures": [{"robot": 1, "step": 99}]}, [], "failures.0.step: 99 is beyond steps"),
         (
-            {"failures": [{"robot": r, "step": 2} for r in range(4)]},
+            {"failures": [{"robot": 1, "step": 2}, {"robot": 1, "step": 3}]},
             [],
-            "failures: every robot would die",
+            "failures.1.robot: robot 1 is already listed as failing",
         ),
         ({"failures": [{"robot": 1}]}, [], "failures.0.step: missing required key"),
         (

@@ -81,11 +81,20 @@ def team_summary(result: RunResult) -> dict:
         "messages_dropped": total("messages_dropped"),
         "bytes_delivered_per_step": total("bytes_delivered") / steps,
         "timeouts": total("timeouts"),
+        # What arrived and was dropped unused (reference 7.6), and inputs clipped to u_max.
+        **{
+            key: result.team[key]
+            for key in ("rejected_by_robots", "rejected_by_world", "inputs_clipped")
+            if key in result.team
+        },
+        "ended": result.team.get("ended"),
         "max_belief_spread": {
             "robots": max((row["belief_spread_robots"] for row in rows), default=0.0),
             "targets": max((row["belief_spread_targets"] for row in rows), default=0.0),
         },
-        "median_step_wall_ms": float(np.median([row["step_wall_ms"] for row in rows])),
+        "median_step_wall_ms": (
+            float(np.median([row["step_wall_ms"] for row in rows])) if rows else 0.0
+        ),
     }
 
 

@@ -19,6 +19,7 @@ live robots from their own beliefs (reference 7.5); network.csv counts the radio
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Callable
 from contextlib import closing
 
@@ -28,12 +29,15 @@ from safetrack.config import Scenario
 from safetrack.estimation.belief import Belief
 from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements
+from safetrack.planning.candidates import closed_loop_inputs
 from safetrack.safety.cbf import QPStatus
 from safetrack.safety.connectivity import algebraic_connectivity, min_distance
 from safetrack.sim.loop import RUN_ARRAYS, RunResult, initial_belief
 from safetrack.sim.metrics import estimate_metrics, planned_metrics, prior_row
 from safetrack.sim.world import World
+from safetrack.team.checks import Team, check_action, check_broadcast, check_report
 from safetrack.team.messages import Briefing, EndPhase, Packet, Report, Round, Sensed
+from safetrack.team.protocol import RecordError, answers
 from safetrack.team.radio import Radio, RadioCounts
 from safetrack.team.transport import make_transport
 
@@ -56,11 +60,89 @@ NETWORK_COLUMNS = (
     "step_wall_ms",
     "timeouts",
     "transport_bytes",
+    "records_rejected",
+    "replies_rejected",
+    "inputs_clipped",
 )
 # trajectory.npz's additions in team mode (see _TeamHistory).
 TEAM_ARRAYS = ("alive", "beliefs_robots", "beliefs_targets")
 # The worst status of the robots' filters is the step's (solved < relaxed < fallback).
 _SEVERITY = {s.value: k for k, s in enumerate(QPStatus)}
+# An applied input longer than u_max by more than this fraction is clipped to u_max (the
+# safety filter's own solutions stay within the solver's tolerance of it).
+CLIP_TOLERANCE = 1e-6
+
+
+class CheckedExchange:
+    """The world's side of the protocol: every answer a transport brings is checked
+    (:func:`~safetrack.team.protocol.answers`: the kind, robot, step and sub-round the
+    event asked for; :mod:`~safetrack.team.checks`: contents that fit the team) before the
+    world uses it. One that fails counts as no answer and is counted; every applied input
+    is clipped to the speed limit (counted)."""
+
+    def __init__(self, transport, team: Team, u_max: float):
+        self.transport, self.team, self.u_max = transport, team, u_max
+        self.rejected: Counter[str] = Counter()  # answers the world dropped, by reason
+        self.robots_rejected: Counter[str] = Counter()  # what robots dropped (their Reports)
+        self.clipped = 0
+
+    def exchange(self, events: dict) -> dict:
+        answers_ = self.transport.exchange(events)
+        checked = {}
+        for robot, event in events.items():
+            reply = answers_.get(robot)
+            if reply is not None:
+                reason = self._refusal(event, reply, robot)
+                if reason is not None:
+                    self.rejected[reason] += 1
+                    reply = None
+                elif isinstance(reply, Report):
+                    self.robots_rejected.update(reply.rejected)
+            checked[robot] = reply
+        return checked
+
+    def _refusal(self, event, reply, robot: int) -> str | None:
+        if not answers(event, reply, robot):
+            return "out of phase"
+        try:
+            if isinstance(event, Round):
+                check_broadcast(reply, self.team, event.step)
+            elif isinstance(event, EndPhase) and event.phase == "plan":
+                check_action(reply)
+            elif isinstance(event, EndPhase):
+                check_report(reply, self.team)
+        except RecordError:
+            return "bad record"
+        return None
+
+    def applied(self, u: list[float]) -> np.ndarray:
+        """The input the world applies for a robot's Action: its u, clipped to u_max."""
+        u = np.asarray(u, dtype=float)
+        norm = float(np.hypot(*u))
+        if norm > self.u_max * (1 + CLIP_TOLERANCE):
+            self.clipped += 1
+            return u * (self.u_max / norm)
+        return u
+
+    def counts(self) -> tuple[int, int, int]:
+        """(records the robots dropped, answers dropped by the world or the transport,
+        inputs clipped) so far."""
+        transport = sum(getattr(self.transport, "rejected", Counter()).values())
+        return (
+            sum(self.robots_rejected.values()),
+            transport + sum(self.rejected.values()),
+            (self.clipped),
+        )
+
+    def totals(self) -> dict:
+        """summary.json's account of what was dropped, by reason."""
+        world = Counter(self.rejected)
+        world.update(getattr(self.transport, "rejected", Counter()))
+        return {
+            "rejected_by_robots": dict(sorted(self.robots_rejected.items())),
+            "rejected_by_world": dict(sorted(world.items())),
+            "inputs_clipped": self.clipped,
+        }
 
 
 def run_team(
@@ -91,15 +173,27 @@ def run_team(
 
     if transport is None:
         transport = make_transport(scenario.team.transport, scenario.team.step_timeout)
+    team = Team(
+        robots=n,
+        targets=m,
+        target_dim=prior.target_mean.shape[1],
+        candidates=len(closed_loop_inputs(scenario.planner.candidates, scenario.robots.u_max)),
+        robot_z=len(model.robot_sensor.angular),
+        target_z=len(model.target_sensor.angular),
+        consensus_lag=scenario.team.consensus_lag,
+    )
+    books = CheckedExchange(transport, team, scenario.robots.u_max)
+    ended = None
     with transport, closing(world):
         transport.start(briefings)
         prior_reports = {i: _prior_report(prior, i) for i in range(n)}
         row = prior_row(prior, world.robot_positions, world.target_positions, comm_range)
         counts, sub_rounds, start = RadioCounts(), 0, time.perf_counter()
         reports = prior_reports
+        before = _counts(transport, books)
         if scenario.sense_before_moving:  # reference 1: every robot measures, then relays
             reports, sub_rounds = _estimate_phase(
-                transport, radio, world, alive, 0, rng, counts, scenario, reports
+                books, radio, world, alive, 0, rng, counts, scenario, reports
             )
             row.update(_gps_counts(reports, alive))
         history.record(
@@ -115,8 +209,7 @@ def run_team(
                 reports,
                 {},
                 1e3 * (time.perf_counter() - start),
-                0,
-                0,
+                _delta(before, _counts(transport, books)),
                 m,
             ),
             gps_from=reports,
@@ -126,8 +219,10 @@ def run_team(
             observer(history.snapshot(scenario, 0))
         for t in range(1, scenario.steps + 1):
             start = time.perf_counter()
-            timeouts_before, bytes_before = _transport_counts(transport)
+            before = _counts(transport, books)
             for robot in failing.get(t, []):
+                if not alive[robot]:
+                    continue
                 noticed = transport.kill(robot)
                 alive[robot] = False
                 faults.append({"robot": robot, "step": t, "kind": "killed", "noticed_s": noticed})
@@ -135,28 +230,30 @@ def run_team(
                 alive[robot] = False
                 faults.append({"robot": robot, "step": t, "kind": "died", "noticed_s": None})
             live = np.flatnonzero(alive).tolist()
+            if not live:
+                ended = f"all robots lost at step {t}"
+                break
             counts, sub_rounds = RadioCounts(), 0
 
             inbox, plan_sub_rounds = _sub_rounds(
-                transport, radio, world, alive, t, "plan", counts, _plan_rounds(scenario, len(live))
+                books, radio, world, alive, t, "plan", counts, _plan_rounds(scenario, len(live))
             )
             sub_rounds += plan_sub_rounds
-            actions = transport.exchange({i: EndPhase(t, "plan", inbox[i]) for i in live})
+            actions = books.exchange({i: EndPhase(t, "plan", inbox[i]) for i in live})
             u = np.zeros((n, 2))
             for i in live:
                 if actions.get(i) is not None:
-                    u[i] = actions[i].u
+                    u[i] = books.applied(actions[i].u)
             world.step(u, rng)
             previous = reports
             reports, used = _estimate_phase(
-                transport, radio, world, alive, t, rng, counts, scenario, previous
+                books, radio, world, alive, t, rng, counts, scenario, previous
             )
             sub_rounds += used
 
             row = _metrics_row(t, reports, previous, actions, u, world, alive, comm_range)
             row.update(world.step_metrics())
             row.update(_gps_counts(reports, alive))
-            timeouts_after, bytes_after = _transport_counts(transport)
             history.record(
                 world,
                 alive,
@@ -170,8 +267,7 @@ def run_team(
                     reports,
                     actions,
                     1e3 * (time.perf_counter() - start),
-                    timeouts_after - timeouts_before,
-                    bytes_after - bytes_before,
+                    _delta(before, _counts(transport, books)),
                     m,
                 ),
                 u,
@@ -185,6 +281,7 @@ def run_team(
     modes = {"estimation": scenario.team.estimation, "planning": planning_used(scenario)[0]}
     if scenario.team.estimation == "consensus":
         modes["consensus_novel"] = scenario.team.novel
+    modes.update(books.totals(), ended=ended)
     return history.result(scenario, extras, faults, scenario.team.transport, posterior0, modes)
 
 
@@ -238,8 +335,14 @@ def _gps_counts(reports, alive) -> dict:
     return {"gps_fixes": int(used.sum()), "gps_rejected": int(rejected.sum())}
 
 
-def _transport_counts(transport) -> tuple[int, int]:
-    return getattr(transport, "timeouts", 0), transport.bytes
+def _counts(transport, books: CheckedExchange) -> tuple[int, ...]:
+    """Running totals that network.csv reports per step: timeouts, transport bytes,
+    records the robots dropped, answers the world dropped, inputs clipped."""
+    return (getattr(transport, "timeouts", 0), transport.bytes, *books.counts())
+
+
+def _delta(before: tuple[int, ...], after: tuple[int, ...]) -> tuple[int, ...]:
+    return tuple(b - a for a, b in zip(before, after, strict=True))
 
 
 def _plan_rounds(scenario: Scenario, live: int) -> int:
@@ -285,10 +388,10 @@ def _prior_report(prior: Belief, robot: int) -> Report:
         0,
         list(range(prior.n_robots)),
         list(range(prior.n_targets)),
-        prior.robot_mean.tolist(),
-        prior.robot_cov.tolist(),
-        prior.target_mean.tolist(),
-        prior.target_cov.tolist(),
+        prior.robot_mean,
+        prior.robot_cov,
+        prior.target_mean,
+        prior.target_cov,
         0.0,
         0,
         [False] * prior.n_robots,
@@ -400,11 +503,11 @@ def _colours(actions) -> int:
     return max((a.colours for a in actions.values() if a is not None), default=0)
 
 
-def _network_row(
-    t, alive, rounds, counts, reports, actions, wall_ms, timeouts, transport_bytes, world_targets
-):
-    """rounds: the step's sub-rounds, those of its planning phase, and the colours."""
+def _network_row(t, alive, rounds, counts, reports, actions, wall_ms, tallies, world_targets):
+    """rounds: the step's sub-rounds, those of its planning phase, and the colours;
+    tallies: the step's counts of :func:`_counts`."""
     sub_rounds, plan_sub_rounds, colours = rounds
+    timeouts, transport_bytes, records_rejected, replies_rejected, clipped = tallies
     live = np.flatnonzero(alive)
     # Each robot's own compute of the step: its plan, safety filter and estimate.
     compute = [
@@ -434,6 +537,9 @@ def _network_row(
         "step_wall_ms": wall_ms,
         "timeouts": timeouts,
         "transport_bytes": transport_bytes,
+        "records_rejected": records_rejected,
+        "replies_rejected": replies_rejected,
+        "inputs_clipped": clipped,
     }
 
 

@@ -13,7 +13,19 @@ the loopback interface. Keys, under ``safetrack/<run-id>/``:
   followed by one msgpack record of :mod:`safetrack.team.messages`.
 - ``alive/world``, ``alive/robot/<i>``: liveliness tokens. A robot learns that a peer died
   when its token goes (milliseconds after a kill, one lease after a silent peer) and
-  answers :class:`Lost` with an :class:`Ack`; a robot whose world token goes exits.
+  answers :class:`Lost` with an :class:`Ack`; a robot whose world token goes exits. A
+  token whose key does not name a robot of the team is ignored.
+
+Only the team joins: the router and every robot's listener admit only sessions that
+present the run's credentials (Zenoh's user-password authentication; a secret made at
+start, handed to each robot process through its spawn arguments, never on a command line,
+and checked against a dictionary file readable by this user alone, removed at the end).
+An outside session is refused at the door. Behind it, whatever a session sends is checked
+before it is used: a payload that fails to decode, a record of the wrong kind for its key
+(only world events on ``event``, only answers on ``reply``), an answer whose ``origin`` is
+not the robot of its key, a second answer to one request, or an event out of its turn
+(its sequence number must be the next one; :mod:`safetrack.team.protocol`) is dropped and
+counted, never raised (network.csv, summary.json).
 
 The radio is emulated beside the world (it needs the true positions), so the robots'
 broadcasts travel robot -> world -> robots here; on real robots they would publish to each
@@ -25,30 +37,73 @@ from __future__ import annotations
 import contextlib
 import json
 import multiprocessing
+import os
 import queue
+import secrets
+import shutil
 import socket
 import struct
+import sys
+import tempfile
 import time
 import uuid
+from collections import Counter
+from dataclasses import dataclass
 
 from safetrack.errors import SafetrackError
-from safetrack.team.messages import Ack, Briefing, Lost, Stop, decode, encode
+from safetrack.team.messages import (
+    NODE_REPLIES,
+    WORLD_EVENTS,
+    Ack,
+    Briefing,
+    Lost,
+    MessageError,
+    Stop,
+    decode,
+    encode,
+)
+from safetrack.team.protocol import Phase, ProtocolError, RecordError, answers
 
 _SEQ = struct.Struct(">Q")
 START_TIMEOUT = 120.0  # s for every robot process to come up (imports and compilation)
 STOP_TIMEOUT = 5.0  # s a robot gets to exit after Stop before it is killed
 LOST_TIMEOUT = 10.0  # s the survivors get to report a death
+LOST_NUDGE = 1.0  # s after which the world tells a survivor that has not noticed it
 
 
 class TransportError(SafetrackError):
     """The robot processes could not be brought up or reached."""
 
 
+@dataclass(frozen=True)
+class Credentials:
+    """A run's Zenoh user-password credentials: what a session presents (``user``,
+    ``password``) and the dictionary file a listening session checks others against."""
+
+    user: str
+    password: str
+    dictionary: str  # path of the file "user:password", mode 0600
+
+    @classmethod
+    def make(cls, folder: str) -> Credentials:
+        user, password = "safetrack", secrets.token_urlsafe(32)
+        path = os.path.join(folder, "credentials")
+        descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(descriptor, "w") as file:
+            file.write(f"{user}:{password}\n")
+        return cls(user, password, path)
+
+
 def session_config(
-    listen: list[str] = (), connect: list[str] = (), mode: str = "peer", gossip: bool = False
+    listen: list[str] = (),
+    connect: list[str] = (),
+    mode: str = "peer",
+    gossip: bool = False,
+    credentials: Credentials | None = None,
 ):
     """A session on explicit endpoints, with multicast scouting off (and gossip unless
-    asked for: it only tells peers of endpoints they already could reach)."""
+    asked for: it only tells peers of endpoints they already could reach); with
+    ``credentials`` it presents them and admits only sessions that present them too."""
     import zenoh
 
     config = zenoh.Config()
@@ -57,6 +112,13 @@ def session_config(
     config.insert_json5("scouting/gossip/enabled", json.dumps(gossip))
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if credentials is not None:
+        usrpwd = {
+            "user": credentials.user,
+            "password": credentials.password,
+            "dictionary_file": credentials.dictionary,
+        }
+        config.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
     return config
 
 
@@ -70,8 +132,22 @@ def frame(seq: int, record) -> bytes:
     return _SEQ.pack(seq) + encode(record)
 
 
-def unframe(payload: bytes):
-    return _SEQ.unpack_from(payload)[0], decode(payload[_SEQ.size :])
+def unframe(payload: bytes, kinds=None):
+    """(sequence number, record) of a payload; :class:`MessageError` for anything else."""
+    if len(payload) < _SEQ.size:
+        raise MessageError("not a message: shorter than its sequence number")
+    return _SEQ.unpack_from(payload)[0], decode(payload[_SEQ.size :], kinds)
+
+
+def key_robot(key: str, team: int) -> int | None:
+    """The robot a key's last segment names (``.../robot/<i>`` or ``.../robot/<i>/...``
+    after ``prefix``), or None if it names no robot of a team of ``team`` robots."""
+    part = key.rsplit("/", 1)[-1]
+    # ASCII digits only, no sign, padding or more digits than any team needs
+    if not (part.isascii() and part.isdigit()) or len(part) > 6 or part != str(int(part)):
+        return None
+    robot = int(part)
+    return robot if robot < team else None
 
 
 class ZenohTransport:
@@ -86,12 +162,16 @@ class ZenohTransport:
         self._keep: list = []  # subscribers and the world's token, alive with the session
         self.replies: queue.Queue = queue.Queue()
         self.unsolicited: list = []  # answers nobody asked for (Acks of a Lost)
+        self.team = 0  # robots of the team, named 0..team-1
         self.alive: set[int] = set()
         self.dead: set[int] = set()  # tokens gone
         self.reported: set[int] = set()  # deaths already handed to the caller
-        self.seq = 0
+        self.seq: dict[int, int] = {}  # per robot: the last event's sequence number
         self.bytes = 0
         self.timeouts = 0
+        self.rejected: Counter[str] = Counter()  # what arrived and was dropped, by reason
+        self.folder: str | None = None  # holds the credentials' dictionary
+        self.credentials: Credentials | None = None
 
     # -- life cycle -----------------------------------------------------------------------
     def __enter__(self) -> ZenohTransport:
@@ -103,11 +183,16 @@ class ZenohTransport:
     def start(self, briefings: dict[int, Briefing]) -> None:
         import zenoh
 
+        self.team = len(briefings)
+        self.folder = tempfile.mkdtemp(prefix="safetrack-")  # mode 0700
+        self.credentials = Credentials.make(self.folder)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         # A router, as ROS 2's rmw_zenoh has: it tells the robots (peers) of each other by
         # gossip, and they connect directly (peers do not forward for each other).
         self.session = zenoh.open(
-            session_config(listen=[self.endpoint], mode="router", gossip=True)
+            session_config(
+                listen=[self.endpoint], mode="router", gossip=True, credentials=self.credentials
+            )
         )
         self._keep = [
             self.session.declare_subscriber(f"{self.prefix}/robot/*/reply", self._on_reply),
@@ -120,7 +205,7 @@ class ZenohTransport:
         for robot in sorted(briefings):
             process = context.Process(
                 target=robot_process,
-                args=(self.endpoint, self.prefix, robot),
+                args=(self.endpoint, self.prefix, robot, self.credentials),
                 name=f"safetrack-robot-{robot}",
                 daemon=True,
             )
@@ -140,16 +225,21 @@ class ZenohTransport:
         # is (a subscriber's declaration can trail the token by a moment).
         missing = dict(briefings)
         while missing:
-            answers = self._send(missing, timeout=5.0)
-            missing = {r: b for r, b in missing.items() if answers.get(r) is None}
-            if time.monotonic() > deadline:
-                raise TransportError(f"robots {sorted(missing)} did not take their briefing")
+            answers_ = self._send(missing, timeout=5.0)
+            missing = {r: b for r, b in missing.items() if answers_.get(r) is None}
+            failed = [r for r in missing if self.processes[r].exitcode is not None]
+            if failed or time.monotonic() > deadline:
+                why = f"robots {failed} exited" if failed else "timeout"
+                raise TransportError(
+                    f"robots {sorted(missing)} did not take their briefing ({why})"
+                )
 
     def close(self) -> None:
         for robot, process in self.processes.items():
             if process.is_alive() and robot in self.publishers:
+                self.seq[robot] = self.seq.get(robot, 0) + 1
                 with contextlib.suppress(Exception):
-                    self.publishers[robot].put(frame(0, Stop("end of run")))
+                    self.publishers[robot].put(frame(self.seq[robot], Stop("end of run")))
         deadline = time.monotonic() + STOP_TIMEOUT
         for process in self.processes.values():
             process.join(max(deadline - time.monotonic(), 0.0))
@@ -161,12 +251,15 @@ class ZenohTransport:
             self._keep.clear()
             self.session.close()
             self.session = None
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+            self.folder = None
 
     # -- the five calls ---------------------------------------------------------------------
     def exchange(self, events: dict) -> dict:
-        answers = self._send(events, timeout=self.step_timeout)
-        self.timeouts += sum(answers.get(r) is None for r in events if r not in self.dead)
-        return answers
+        answers_ = self._send(events, timeout=self.step_timeout)
+        self.timeouts += sum(answers_.get(r) is None for r in events if r not in self.dead)
+        return answers_
 
     def kill(self, robot: int) -> float:
         start = time.perf_counter()
@@ -183,14 +276,27 @@ class ZenohTransport:
 
     # -- internals ----------------------------------------------------------------------
     def _on_reply(self, sample) -> None:
+        """(Zenoh's callback thread) an answer, decoded and attributed to the robot of its
+        key; anything else is dropped and counted here."""
         payload = bytes(sample.payload)
         self.bytes += len(payload)
-        self.replies.put(unframe(payload))
+        robot = key_robot(str(sample.key_expr).removesuffix("/reply"), self.team)
+        try:
+            seq, record = unframe(payload, NODE_REPLIES)
+        except MessageError:
+            self.rejected["undecodable"] += 1
+            return
+        if robot is None or record.origin != robot:
+            self.rejected["wrong sender"] += 1
+            return
+        self.replies.put((seq, record))
 
     def _on_alive(self, sample) -> None:
         import zenoh
 
-        robot = int(str(sample.key_expr).rsplit("/", 1)[1])
+        robot = key_robot(str(sample.key_expr), self.team)
+        if robot is None:  # a token that names no robot of the team
+            return
         if sample.kind == zenoh.SampleKind.PUT:
             self.alive.add(robot)
         else:
@@ -198,12 +304,15 @@ class ZenohTransport:
             self.dead.add(robot)
 
     def _send(self, events: dict, timeout: float) -> dict:
-        self.seq += 1
+        """Publish one request to each robot and collect, per robot, the first answer
+        that answers its event; every other reply of this request is counted. Each robot's
+        events are numbered 1, 2, ... (its briefing's number starts its count again)."""
         for robot, event in sorted(events.items()):
-            payload = frame(self.seq, event)
+            self.seq[robot] = self.seq.get(robot, 0) + 1
+            payload = frame(self.seq[robot], event)
             self.bytes += len(payload)
             self.publishers[robot].put(payload)
-        answers: dict = {}
+        answers_: dict = {}
         deadline = time.monotonic() + timeout
         waiting = set(events)
         while waiting - self.dead:
@@ -214,51 +323,155 @@ class ZenohTransport:
                 seq, record = self.replies.get(timeout=min(left, 0.05))
             except queue.Empty:
                 continue
-            if seq == self.seq and record.origin in waiting:
-                answers[record.origin] = record
-                waiting.discard(record.origin)
-            elif seq == 0:
-                self.unsolicited.append(record)
-        return answers
+            self._file(seq, record, events, waiting, answers_)
+        return answers_
+
+    def _file(self, seq: int, record, events: dict, waiting: set, answers_: dict) -> None:
+        robot = record.origin
+        current = self.seq.get(robot)
+        if robot in waiting and seq == current and answers(events[robot], record, robot):
+            answers_[robot] = record
+            waiting.discard(robot)
+        elif seq == 0 and isinstance(record, Ack) and record.what.startswith("lost "):
+            self.unsolicited.append(record)
+        elif current is None or seq != current - 1:  # (an answer that came late is no
+            self.rejected["out of phase"] += 1  # attack: it was counted as a timeout)
 
     def _await_lost(self, robot: int) -> None:
-        """Wait until the robot's token is gone and every survivor acknowledged it."""
+        """Wait until the robot's token is gone and every survivor acknowledged it; a
+        survivor whose process has exited is not waited for (its own death follows). A
+        survivor that has not heard of it after :data:`LOST_NUDGE` seconds is told by the
+        world (its token's withdrawal can miss a peer when two robots die at once)."""
         self.reported.add(robot)
-        survivors = {r for r in self.processes if r not in self.dead and r != robot}
-        deadline = time.monotonic() + LOST_TIMEOUT
+        start = time.monotonic()
         what = f"lost {robot}"
         acked = {a.origin for a in self.unsolicited if a.what == what}
-        while robot not in self.dead or not survivors <= acked:
-            if time.monotonic() > deadline:
+        told: set[int] = set()
+        while True:
+            survivors = {
+                r
+                for r, p in self.processes.items()
+                if r not in self.dead and r != robot and p.exitcode is None
+            }
+            if robot in self.dead and survivors <= acked:
+                break
+            waited = time.monotonic() - start
+            if waited > LOST_TIMEOUT:
                 raise TransportError(
                     f"robot {robot}'s death was not noticed by {survivors - acked}"
                 )
+            if robot in self.dead and waited > LOST_NUDGE:
+                for r in sorted(survivors - acked - told):
+                    self.seq[r] = self.seq.get(r, 0) + 1
+                    self.publishers[r].put(frame(self.seq[r], Lost(robot)))
+                    told.add(r)
             try:
                 seq, record = self.replies.get(timeout=0.01)
             except queue.Empty:
                 continue
             if isinstance(record, Ack) and record.what == what:
                 acked.add(record.origin)
-            survivors -= self.dead
+            elif seq == 0 and isinstance(record, Ack) and record.what.startswith("lost "):
+                self.unsolicited.append(record)  # another death's: kept for its own wait
         self.unsolicited = [a for a in self.unsolicited if a.what != what]
 
 
-def robot_process(endpoint: str, prefix: str, robot: int) -> None:
+def robot_process(endpoint: str, prefix: str, robot: int, credentials: Credentials) -> None:
     """A robot's process: its node behind one peer session, until Stop, a kill, Ctrl-C or
     the world's token going."""
+    with contextlib.suppress(ImportError):  # (the name `ps` shows; the team extra has it)
+        import setproctitle
+
+        setproctitle.setproctitle(f"safetrack robot {robot}")
     with contextlib.suppress(KeyboardInterrupt):
-        _serve(endpoint, prefix, robot)
+        _serve(endpoint, prefix, robot, credentials)
 
 
-def _serve(endpoint: str, prefix: str, robot: int) -> None:
+class _Inbox:
+    """What a robot process accepts from the world: decoded world events numbered one
+    after the last (its briefing's number starts the count) that its node's protocol
+    allows; everything else is dropped and counted on the node (its next Report carries
+    the counts). Sans-IO: payloads in, answers out."""
+
+    def __init__(self, robot: int):
+        self.robot = robot
+        self.node = None
+        self.seq: int | None = None  # the last event's sequence number
+        self.early: Counter[str] = Counter()  # dropped before the node exists
+
+    def reject(self, reason: str) -> None:
+        if self.node is None:
+            self.early[reason] += 1
+        else:
+            self.node.reject(reason)
+
+    def handle(self, payload: bytes) -> tuple[int, list] | None:
+        """The answers to one payload and its sequence number, None to stop; (0, []) for
+        a payload that was dropped."""
+        from safetrack.team.node import RobotNode
+
+        try:
+            seq, event = unframe(payload, WORLD_EVENTS)
+        except MessageError:
+            self.reject("undecodable")
+            return 0, []
+        if isinstance(event, Stop):  # in turn, between steps (or before any belief exists)
+            in_turn = self.seq is not None and seq == self.seq + 1
+            if self.node is None or (in_turn and self.node.protocol.phase is Phase.IDLE):
+                return None
+            self.reject("out of phase")
+            return 0, []
+        if isinstance(event, Briefing):  # (again while no step began: the world resends)
+            started = self.node is not None and self.node.protocol.step is not None
+            if event.robot != self.robot or started:
+                self.reject("out of phase")
+                return 0, []
+            if self.node is None:
+                try:
+                    self.node = RobotNode(event)
+                    self.node.warm_up()
+                except Exception as error:  # noqa: BLE001 - a briefing it cannot take
+                    self.node = None
+                    self.reject("bad record")
+                    _complain(self.robot, f"a briefing it could not take ({error!r})")
+                    return 0, []
+                self.node.rejected.update(self.early)
+            self.seq = seq
+            return seq, [Ack(self.robot, "briefed")]
+        if self.node is None or self.seq is None or seq != self.seq + 1:
+            self.reject("out of phase")
+            return 0, []
+        try:
+            out = self.node.handle(event)
+        except RecordError:
+            self.reject("bad record")
+            return 0, []
+        except ProtocolError:
+            self.reject("out of phase")
+            return 0, []
+        except Exception as error:  # noqa: BLE001 - a process never dies of what it is sent
+            # (its phase moved on before the failure: the next event is the next one)
+            self.seq = seq
+            self.reject("failed")
+            _complain(self.robot, f"{type(event).__name__} failed ({error!r})")
+            return 0, []
+        self.seq = seq
+        return seq, out
+
+
+def _complain(robot: int, what: str) -> None:
+    print(f"safetrack robot {robot}: {what}", file=sys.stderr, flush=True)
+
+
+def _serve(endpoint: str, prefix: str, robot: int, credentials: Credentials) -> None:
     import zenoh
-
-    from safetrack.team.node import RobotNode
 
     inbox: queue.Queue = queue.Queue()
     # Listening on an ephemeral loopback port, for the other robots' direct links.
     session = zenoh.open(
-        session_config(listen=["tcp/127.0.0.1:0"], connect=[endpoint], gossip=True)
+        session_config(
+            listen=["tcp/127.0.0.1:0"], connect=[endpoint], gossip=True, credentials=credentials
+        )
     )
     try:
         keep = [
@@ -273,7 +486,7 @@ def _serve(endpoint: str, prefix: str, robot: int) -> None:
         ]
         publisher = session.declare_publisher(f"{prefix}/robot/{robot}/reply")
         keep.append(session.liveliness().declare_token(f"{prefix}/alive/robot/{robot}"))
-        node = None
+        world = _Inbox(robot)
         while True:
             try:
                 item = inbox.get(timeout=START_TIMEOUT)
@@ -283,23 +496,19 @@ def _serve(endpoint: str, prefix: str, robot: int) -> None:
                 _, key, kind = item
                 if kind != zenoh.SampleKind.DELETE:
                     continue
-                if key.endswith("/alive/world"):
+                if key == f"{prefix}/alive/world":
                     return
-                peer = int(key.rsplit("/", 1)[1])
-                if node is not None and peer != robot:
+                node = world.node
+                peer = key_robot(key, node.sizes.robots) if node is not None else None
+                if peer is not None and peer != robot and key == f"{prefix}/alive/robot/{peer}":
                     for answer in node.handle(Lost(peer)):
                         publisher.put(frame(0, answer))
                 continue
-            seq, event = unframe(item[1])
-            if isinstance(event, Stop):
+            handled = world.handle(item[1])
+            if handled is None:
                 return
-            if isinstance(event, Briefing):
-                if node is None:
-                    node = RobotNode(event)
-                    node.warm_up()
-                publisher.put(frame(seq, Ack(robot, "briefed")))
-                continue
-            for answer in node.handle(event):
+            seq, out = handled
+            for answer in out:
                 publisher.put(frame(seq, answer))
     finally:
         keep = None
