@@ -20,10 +20,10 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
         "greedy", "qp", "step", "greedy_gap", "loop", "nees", "quadrotor", "safety",
         "gps-first-step", "gps-episodes", "team", "team_loss", "team_relay", "quadrotor_fidelity",
         "serve", "cold_plan", "greedy_range", "team_scale", "parallel_agreement",
-        "team_consensus",
+        "team_consensus", "team_auth",
     }  # fmt: skip
     assert sections == expected
-    assert len(SECTIONS) == 17  # loop-quadrotor prints "loop" rows with backend quadrotor
+    assert len(SECTIONS) == 18  # loop-quadrotor prints "loop" rows with backend quadrotor
     by = lambda name: [row for row in rows if row["section"] == name]  # noqa: E731
     assert {row["backend"] for row in by("loop")} == {"kinematic", "quadrotor"}
     greedy = by("greedy")[0]
@@ -41,6 +41,9 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
     assert not before["sense_before_moving"] and after["sense_before_moving"]
     assert before["min_dist_true_step1"] < after["min_dist_true_step1"]
     assert {row["transport"] for row in by("team")} == {"memory", "zenoh"}
+    # The door costs a handshake, not a message: each way keeps a round trip under 50 ms.
+    assert {row["mode"] for row in by("team_auth")} == {"none", "usrpwd", "tls"}
+    assert all(0 < row["round_trip_median_ms"] < 50 for row in by("team_auth"))
     assert len(printed.strip().splitlines()) >= len(rows)
     (serve,) = by("serve")
     assert 0 < serve["decision_median_ms"] < serve["median_ms"]  # the reply includes it

@@ -587,6 +587,7 @@ SECTIONS = {
         (1,) if quick else (1, 3, 10), 6 if quick else None
     ),
     "team": lambda quick: _team().bench_team((4,) if quick else (4, 6, 10), 4 if quick else 10),
+    "team-auth": lambda quick: _team().bench_team_auth(20 if quick else 200),
     "team-loss": lambda quick: _team().bench_team_loss(
         ("paper-n4m5",) if quick else ("paper-n4m5", "paper-n5m5", "paper-n6m5"),
         (0.3,) if quick else (0.1, 0.3),

@@ -110,6 +110,12 @@ def _loss_row(name, loss, result, central_err) -> dict:
 
 
 def format_team_row(row: dict) -> str:
+    if row["section"] == "team_auth":
+        return (
+            f"team door {row['mode']:6s}: open a linked session {row['open_ms']:6.2f} ms, "
+            f"round trip of {row['payload_bytes']} B median {row['round_trip_median_ms']:.3f} "
+            f"ms over {row['round_trips']}"
+        )
     central = row.get("central_max_sq_err_targets_after_10")
     central = "" if central is None else f" (centralized {central:.2f})"
     if row["section"] == "team":
@@ -138,3 +144,111 @@ def format_team_row(row: dict) -> str:
             f"{row['sq_err_targets_before']:.2f}, after {row['sq_err_targets_after']:.2f} m^2"
         )
     return line
+
+
+def bench_team_auth(round_trips: int = 200, payload_bytes: int = 4096) -> list[dict]:
+    """What the team's door costs (reference 7.6), per way of keeping outsiders out: no
+    check, Zenoh's user-password authentication (what team mode uses) and TLS with a
+    certificate made for the run: the time to open a session linked to a router (its
+    handshake), and the median round trip of a ``payload_bytes`` record (session ->
+    router -> session) over loopback. TLS needs the ``openssl`` command to make its certificate."""
+    import shutil
+    import tempfile
+
+    rows = []
+    with tempfile.TemporaryDirectory() as folder:
+        for mode in ("none", "usrpwd", "tls"):
+            if mode == "tls" and shutil.which("openssl") is None:
+                continue
+            rows.append(_auth_round_trips(mode, folder, round_trips, payload_bytes))
+    return rows
+
+
+def _auth_round_trips(mode: str, folder: str, round_trips: int, payload_bytes: int) -> dict:
+    import json
+    import queue
+    import time
+    from pathlib import Path
+
+    import zenoh
+
+    from safetrack.team.zenoh_transport import Credentials, free_port, session_config
+
+    credentials = Credentials.make(tempfile_in(folder)) if mode == "usrpwd" else None
+    scheme = "tls" if mode == "tls" else "tcp"
+    endpoint = f"{scheme}/127.0.0.1:{free_port()}"
+
+    def config(**kwargs):
+        c = session_config(credentials=credentials, **kwargs)
+        if mode == "tls":
+            key, cert, ca = (Path(folder, name) for name in ("key.pem", "cert.pem", "ca.pem"))
+            if not cert.exists():
+                _certificates(Path(folder))
+            tls = {
+                "listen_private_key": str(key),
+                "listen_certificate": str(cert),
+                "root_ca_certificate": str(ca),
+                "verify_name_on_connect": False,
+            }
+            c.insert_json5("transport/link/tls", json.dumps(tls))
+        return c
+
+    router = zenoh.open(config(listen=[endpoint], mode="router"))
+    echo = router.declare_subscriber("bench/ping", lambda s: router.put("bench/pong", s.payload))
+    start = time.perf_counter()
+    # A client: open returns once its link is up (a peer waits out a scouting delay).
+    peer = zenoh.open(config(connect=[endpoint], mode="client"))
+    open_ms = 1e3 * (time.perf_counter() - start)
+    answers: queue.Queue = queue.Queue()
+    pong = peer.declare_subscriber("bench/pong", lambda s: answers.put(len(s.payload)))
+    payload = bytes(payload_bytes)
+    times = []
+    try:
+        for k in range(round_trips + 20):  # the first ones wait for the routes
+            start = time.perf_counter()
+            peer.put("bench/ping", payload)
+            try:
+                answers.get(timeout=2.0)
+            except queue.Empty:
+                continue
+            if k >= 20:
+                times.append(1e3 * (time.perf_counter() - start))
+    finally:
+        pong.undeclare()
+        echo.undeclare()
+        peer.close()
+        router.close()
+    return {
+        "section": "team_auth",
+        "mode": mode,
+        "open_ms": open_ms,
+        "round_trip_median_ms": float(np.median(times)) if times else float("nan"),
+        "round_trips": len(times),
+        "payload_bytes": payload_bytes,
+    }
+
+
+def _certificates(folder) -> None:
+    """A certificate authority for the run and a loopback certificate it signs (rustls, in
+    Zenoh, refuses a self-signed certificate that is its own authority)."""
+    import subprocess
+
+    def openssl(*args: str) -> None:
+        subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=folder)
+
+    curve = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    openssl("req", "-x509", *curve, "-days", "1", "-subj", "/CN=safetrack bench CA",
+            "-keyout", "ca-key.pem", "-out", "ca.pem")  # fmt: skip
+    openssl("req", *curve, "-subj", "/CN=localhost", "-keyout", "key.pem", "-out", "cert.csr")
+    (folder / "ext.cnf").write_text(
+        "basicConstraints=CA:FALSE\nsubjectAltName=IP:127.0.0.1,DNS:localhost\n"
+    )
+    openssl("x509", "-req", "-in", "cert.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem",
+            "-CAcreateserial", "-days", "1", "-extfile", "ext.cnf", "-out", "cert.pem")  # fmt: skip
+
+
+def tempfile_in(folder: str) -> str:
+    """A fresh folder inside ``folder`` (one credentials file each)."""
+    import tempfile
+
+    return tempfile.mkdtemp(dir=folder)
