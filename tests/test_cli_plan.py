@@ -137,3 +137,85 @@ def test_console_script_exit_status_and_help():
     assert ok.returncode == 0 and "PROBLEM.json" in ok.stdout
     bad = subprocess.run([exe, "plan", "missing.json"], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+
+
+N10 = json.loads((ROOT / "examples" / "plan-n10m10.json").read_text())
+
+
+def n10_with(path, value):
+    problem = copy.deepcopy(N10)
+    *parents, last = path
+    node = problem
+    for key in parents:
+        node = node.setdefault(key, {}) if isinstance(node, dict) else node[key]
+    node[last] = value
+    return json.dumps(problem)
+
+
+HOSTILE = [
+    ("[" * 100_000, (), "nested 100000 levels deep; at most 16"),
+    ('{"a":' * 100_000, (), "nested 100000 levels deep; at most 16"),
+    (
+        json.dumps(N10).replace('"seed": 0', '"seed": ' + "7" * 5000),
+        (),
+        "seed: an integer of 5000 digits; at most 40",
+    ),
+    (
+        n10_with(("planner", "candidates", "headings"), 10**9),
+        (),
+        "planner.candidates: 1000000001 inputs per robot",
+    ),
+    (
+        n10_with(("planner",), {**N10["planner"], "kind": "exhaustive", "max_evaluations": 10**12}),
+        (),
+        "planner: exhaustive search over 9^10 = 3486784401 objective evaluations; at most 1000000",
+    ),
+    (json.dumps(N10), ("--planner", "exhaustive"), "--planner: planner: exhaustive search over"),
+    (
+        n10_with(("robots", "mean", 0), [1e308, 0.0]),
+        (),
+        "objective: nan at the chosen controls; the numbers overflow at this scale "
+        "(the largest: robots.mean.0.0 = 1e+308)",
+    ),
+    (
+        n10_with(("model", "gps_std"), 1e300),
+        (),
+        "OverflowError while planning; the numbers overflow at this scale (the largest: "
+        "model.gps_std = 1e+300)",
+    ),
+    (json.dumps(N10), ("--max-robots", "9"), "robots.mean: 10 robots; at most 9 (--max-robots)"),
+    (json.dumps(N10), ("--max-bytes", "1000"), "more than 1000 bytes (--max-bytes)"),
+]
+
+
+@pytest.mark.parametrize(
+    ("text", "args", "message"), HOSTILE, ids=[f"{h[2][:30]}" for h in HOSTILE]
+)
+def test_hostile_problem_is_one_line_exit_2(capsys, tmp_path, text, args, message):
+    figure = tmp_path / "plan.png"
+    code, out, err = run(capsys, tmp_path, text, *args, "--figure", str(figure))
+    assert code == 2
+    assert out == ""
+    assert err.count("\n") == 1 and "Traceback" not in err and "Warning" not in err
+    assert message in err, err
+    assert not figure.exists()
+
+
+def test_plan_output_is_strict_json(capsys, tmp_path):
+    code, out, _ = run(capsys, tmp_path, json.dumps(N10))
+    result = json.loads(out, parse_constant=lambda name: pytest.fail(name))
+    assert code == 0 and result["status"] == "ok"
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "message"),
+    [
+        ("--max-robots", "0", "argument --max-robots: must be at least 1, got 0"),
+        ("--max-bytes", "1e3", "argument --max-bytes: not an integer: '1e3'"),
+    ],
+)
+def test_a_bad_limit_flag_is_one_line_exit_2(capsys, flag, value, message):
+    with pytest.raises(SystemExit) as exit:
+        main(["plan", str(ROOT / "examples" / "plan-n10m10.json"), flag, value])
+    err = capsys.readouterr().err
+    assert exit.value.code == 2 and err.count("\n") == 1 and message in err, err

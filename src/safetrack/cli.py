@@ -23,9 +23,11 @@ ONE_DECISION_NUMPY_UP_TO = 50
 
 
 def _plan(args: argparse.Namespace) -> int:
-    from safetrack.planning import get_planner, load_problem, warm_up
+    from safetrack.limits import check_work, dumps, overflow_named, plan_json, read_problem_path
+    from safetrack.planning import get_planner, warm_up
 
-    problem = load_problem(args.problem)
+    limits, where = _limits(args), str(Path(args.problem))
+    problem, data = read_problem_path(where, limits)
     if args.planner is not None:
         from safetrack.config import PlannerConfig, validate
 
@@ -33,26 +35,51 @@ def _plan(args: argparse.Namespace) -> int:
             PlannerConfig, {**problem.planner.model_dump(), "kind": args.planner}, "--planner"
         )
         problem = type(problem)(**{**problem.__dict__, "planner": config})
+        check_work(
+            config.kind, problem.belief.n_robots, len(problem.candidates), limits, "--planner"
+        )
     planner = get_planner(problem.planner)
     if problem.belief.n_robots <= ONE_DECISION_NUMPY_UP_TO:
         from safetrack.planning import kernels
 
         kernels.use("numpy")  # one decision: done before numba would have started
-    # time_ms is the decision's; loading the kernels is the process's start-up.
-    startup_ms = warm_up(problem)
-    result = planner.plan(problem, np.random.default_rng(problem.seed))
+    # A scale that overflows is reported (plan_json, overflow_named), not warned about.
+    with np.errstate(all="ignore"), overflow_named(data, where):
+        # time_ms is the decision's; loading the kernels is the process's start-up.
+        startup_ms = warm_up(problem)
+        result = planner.plan(problem, np.random.default_rng(problem.seed))
+    output = dumps({**plan_json(result, data, where), "startup_ms": startup_ms}, indent=1)
     if args.figure:
         from safetrack.viz.plots import plot_plan
 
         plot_plan(problem, result, args.figure)
-    print(json.dumps({**result.to_json(), "startup_ms": startup_ms}, indent=1))
+    print(output)
     return 0
+
+
+def _limits(args: argparse.Namespace):
+    from safetrack.limits import Limits
+
+    return Limits(
+        robots=args.max_robots,
+        targets=args.max_targets,
+        candidates=args.max_candidates,
+        evaluations=args.max_evaluations,
+        bytes=args.max_bytes,
+    )
 
 
 def _serve(args: argparse.Namespace) -> int:
     from safetrack.service import serve
 
-    return serve(args.key, args.listen)
+    return serve(
+        args.key,
+        args.listen,
+        limits=_limits(args),
+        deadline=args.deadline,
+        memory=args.max_memory * 2**20,
+        workers=args.workers,
+    )
 
 
 def _progress(quiet: bool, description: str, unit: str):
@@ -240,6 +267,51 @@ def _simulation_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=8765, help="--live's WebSocket port [8765]")
 
 
+def _limit_arguments(parser: argparse.ArgumentParser) -> None:
+    """The bounds on a planning problem from outside (`plan` and `serve`, reference 4)."""
+    from safetrack.limits import Limits
+
+    default = Limits()
+    for flag, field, what in (
+        ("--max-robots", "robots", "robots"),
+        ("--max-targets", "targets", "targets"),
+        ("--max-candidates", "candidates", "candidate inputs per robot"),
+        (
+            "--max-evaluations",
+            "evaluations",
+            "objective evaluations (greedy N|U|, exhaustive |U|^N)",
+        ),
+        ("--max-bytes", "bytes", "bytes of the problem's JSON"),
+    ):
+        value = getattr(default, field)
+        parser.add_argument(
+            flag,
+            type=_at_least(int, 1),
+            default=value,
+            metavar="K",
+            help=f"at most K {what} [{value}]",
+        )
+
+
+def _at_least(kind: type, low: float):
+    """An argparse type: a ``kind`` number (finite) of at least ``low``."""
+
+    def parse(text: str):
+        import math
+
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"not a{'n integer' if kind is int else ' number'}: {text!r}"
+            ) from None
+        if not math.isfinite(value) or value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low:g}, got {text}")
+        return value
+
+    return parse
+
+
 class _Parser(argparse.ArgumentParser):
     """Argument errors as every other bad input: one line on stderr, exit status 2 (the
     subcommands' parsers are of this class too)."""
@@ -271,6 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("problem", metavar="PROBLEM.json", help="the planning problem")
     plan.add_argument("--planner", help="override the problem's planner.kind")
     plan.add_argument("--figure", metavar="PNG", help="also draw the decision to this file")
+    _limit_arguments(plan)
     plan.set_defaults(handler=_plan)
 
     run = commands.add_parser(
@@ -358,7 +431,13 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--port", type=int, default=8765, help="WebSocket port [8765]; 0: any")
     view.set_defaults(handler=_view)
 
-    from safetrack.service import DEFAULT_KEY, DEFAULT_LISTEN
+    from safetrack.service import (
+        DEFAULT_DEADLINE,
+        DEFAULT_KEY,
+        DEFAULT_LISTEN,
+        DEFAULT_MEMORY,
+        DEFAULT_WORKERS,
+    )
 
     serve = commands.add_parser(
         "serve",
@@ -369,6 +448,30 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--key", default=DEFAULT_KEY, help=f"key expression [{DEFAULT_KEY}]")
     serve.add_argument(
         "--listen", default=DEFAULT_LISTEN, metavar="ENDPOINT", help=f"[{DEFAULT_LISTEN}]"
+    )
+    _limit_arguments(serve)
+    serve.add_argument(
+        "--deadline",
+        type=_at_least(float, 0.001),
+        default=DEFAULT_DEADLINE,
+        metavar="S",
+        help="seconds a request may plan before it is abandoned with an error "
+        f"[{DEFAULT_DEADLINE:g}]",
+    )
+    serve.add_argument(
+        "--max-memory",
+        type=_at_least(int, 1),
+        default=DEFAULT_MEMORY >> 20,
+        metavar="MIB",
+        help="resident MiB a worker may reach while planning before it is abandoned "
+        f"[{DEFAULT_MEMORY >> 20}]",
+    )
+    serve.add_argument(
+        "--workers",
+        type=_at_least(int, 1),
+        default=DEFAULT_WORKERS,
+        metavar="K",
+        help=f"warm planning processes: one plans, the others stand by [{DEFAULT_WORKERS}]",
     )
     serve.set_defaults(handler=_serve)
     return parser

@@ -24,7 +24,12 @@ def load_problem(source: str | Path | dict) -> PlanningProblem:
     with a one-line message naming the field on bad input."""
     name = "problem" if isinstance(source, dict) else str(source)
     data = source if isinstance(source, dict) else read_json(source)
-    problem_file = validate(ProblemFile, data, name)
+    return problem_from_file(validate(ProblemFile, data, name), name)
+
+
+def problem_from_file(problem_file: ProblemFile, name: str) -> PlanningProblem:
+    """The :class:`PlanningProblem` of a validated problem file; InputError naming the
+    field (prefixed by ``name``) when its parts do not fit together."""
     try:
         return PlanningProblem.from_file(problem_file)
     except ValueError as error:
@@ -74,5 +79,6 @@ __all__ = [
     "get_planner",
     "load_problem",
     "planner_names",
+    "problem_from_file",
     "warm_up",
 ]
