@@ -78,12 +78,17 @@ HOSTILE = [
     (
         with_("robots.mean.0.0", 1e308),
         "problem: objective: nan at the chosen controls",
-        "the largest: robots.mean.0.0 = 1e+308",
+        "(largest: robots.mean.0.0 = 1e+308, smallest nonzero",
+    ),
+    (
+        with_("model.range_bearing", {"bearing_std0": 1e-300, "range_std0": 1e-300}),
+        "problem: objective: nan at the chosen controls",
+        "smallest nonzero: model.range_bearing.bearing_std0 = 1e-300",
     ),
     (
         with_("model.gps_std", 1e300),
         "problem: OverflowError while planning",
-        "the largest: model.gps_std = 1e+300",
+        "(largest: model.gps_std = 1e+300, smallest nonzero",
     ),
 ]
 

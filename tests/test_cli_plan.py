@@ -174,14 +174,14 @@ HOSTILE = [
     (
         n10_with(("robots", "mean", 0), [1e308, 0.0]),
         (),
-        "objective: nan at the chosen controls; the numbers overflow at this scale "
-        "(the largest: robots.mean.0.0 = 1e+308)",
+        "objective: nan at the chosen controls; planning's arithmetic fails at this problem's "
+        "numbers (largest: robots.mean.0.0 = 1e+308, smallest nonzero: ",
     ),
     (
         n10_with(("model", "gps_std"), 1e300),
         (),
-        "OverflowError while planning; the numbers overflow at this scale (the largest: "
-        "model.gps_std = 1e+300)",
+        "OverflowError while planning; planning's arithmetic fails at this problem's numbers "
+        "(largest: model.gps_std = 1e+300, smallest nonzero: ",
     ),
     (json.dumps(N10), ("--max-robots", "9"), "robots.mean: 10 robots; at most 9 (--max-robots)"),
     (json.dumps(N10), ("--max-bytes", "1000"), "more than 1000 bytes (--max-bytes)"),

@@ -3,6 +3,9 @@ request handling without Zenoh: every hostile request an error naming the field,
 an exception; the worker pool abandoning a request past its deadline or memory limit."""
 
 import json
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -55,6 +58,29 @@ def test_a_valid_request_is_answered_and_its_reply_is_strict_json():
     ok, reply = answer(json.dumps(VALID).encode())
     result = json.loads(reply, parse_constant=lambda name: pytest.fail(name))
     assert ok and result["status"] == "ok" and len(result["controls"]) == 10
+
+
+def test_a_failure_of_ours_is_an_error_reply_naming_it():
+    # A real failure: the memory a request needs, under an address-space limit.
+    script = """
+import json, resource, sys
+from hostile import SLOW
+from safetrack.planning import load_problem, warm_up
+from safetrack.service import _WARM_PROBLEM, answer
+warm_up(load_problem(_WARM_PROBLEM))
+size = int(open("/proc/self/statm").read().split()[0]) * 4096
+resource.setrlimit(resource.RLIMIT_AS, (size + 150 * 2**20, resource.RLIM_INFINITY))
+sys.stdout.write(answer(json.dumps(SLOW).encode())[1].decode())
+"""
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+    )
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["error"].startswith("planning failed: MemoryError: ")
 
 
 def test_the_counts_are_checked_before_validation():

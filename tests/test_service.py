@@ -163,33 +163,29 @@ class PeakMemory(threading.Thread):
             self.peak = max(self.peak, resident(self.pid))
 
 
+def still_serving(session, expected):
+    """A valid request answered as before, within 50 ms."""
+    ok, reply, wall_ms = request(session, VALID, key="test/plan", timeout=5.0)
+    assert ok and reply["controls"] == expected["controls"]
+    assert wall_ms < 50, wall_ms
+
+
 def test_serve_answers_hostile_requests_with_errors_and_stays_available():
-    with running("--deadline", "10") as (process, session, _):
+    with running("--deadline", "2") as (process, session, _):
         memory = PeakMemory(process.pid)
         memory.start()
         try:
             ok, expected, _ = ask(session, VALID)
             assert ok
-
-            def still_serving():
-                ok, reply, wall_ms = request(session, VALID, key="test/plan", timeout=5.0)
-                assert ok and reply["controls"] == expected["controls"]
-                assert wall_ms < 50, wall_ms
-
             for payload, start, gist in HOSTILE:
                 ok, reply, _ = request(session, payload, key="test/plan", timeout=10.0)
                 assert not ok and reply["error"].startswith(start), reply
                 assert gist in reply["error"] and "\n" not in reply["error"]
-                still_serving()
+                still_serving(session, expected)
             # Larger than Zenoh takes (twice --max-bytes): dropped before it reaches us.
             with pytest.raises(TimeoutError):
                 request(session, b" " * (40 * 2**20), key="test/plan", timeout=3.0)
-            still_serving()
-            ok, reply, _ = request(session, HUNGRY, key="test/plan", timeout=30.0)
-            assert not ok and reply["error"].startswith(
-                "memory: planning this request took more than 512 MiB (--max-memory)"
-            ), reply
-            still_serving()
+            still_serving(session, expected)
 
             # Past the deadline: while it is planned, a client gets TimeoutError, not an
             # error of decoding, and a full queue refuses at once.
@@ -208,9 +204,9 @@ def test_serve_answers_hostile_requests_with_errors_and_stays_available():
             asking.join(timeout=20)
             ok, reply, wall_ms = slow[0]
             assert not ok and reply["error"].startswith(
-                "deadline: planning this request took more than 10 s (--deadline)"
+                "deadline: planning this request took more than 2 s (--deadline)"
             ), reply
-            assert 10e3 <= wall_ms < 12e3
+            assert 2e3 <= wall_ms < 4e3
             answers = [
                 (r.ok is not None, json.loads(bytes((r.ok or r.err).payload)))
                 for handler in waiting
@@ -219,7 +215,7 @@ def test_serve_answers_hostile_requests_with_errors_and_stays_available():
             assert sum(ok for ok, _ in answers) == QUEUE - 1  # one place: the timed-out one
             refused = [reply for ok, reply in answers if not ok]
             assert refused == [{"error": f"busy: {QUEUE} requests are waiting; try later"}]
-            still_serving()
+            still_serving(session, expected)
         finally:
             memory.done.set()
             memory.join()
@@ -229,6 +225,23 @@ def test_serve_answers_hostile_requests_with_errors_and_stays_available():
         assert process.wait(timeout=10) == 0
         assert "refused 1 (busy)" in process.stderr.read()
         assert len(workers) >= 2 and all_gone(workers)
+
+
+def test_serve_abandons_a_request_past_its_memory_limit():
+    with running("--deadline", "60") as (process, session, _):
+        memory = PeakMemory(process.pid)
+        memory.start()
+        try:
+            ok, expected, _ = ask(session, VALID)
+            ok, reply, _ = request(session, HUNGRY, key="test/plan", timeout=60.0)
+            assert not ok and reply["error"].startswith(
+                "memory: planning this request took more than 512 MiB (--max-memory)"
+            ), reply
+            still_serving(session, expected)
+        finally:
+            memory.done.set()
+            memory.join()
+        assert memory.peak < 2**30, memory.peak
 
 
 def test_the_workers_die_with_a_killed_service():

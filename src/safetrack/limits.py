@@ -9,7 +9,7 @@ counts, before the covariances are validated; the schema (finite numbers only: a
 Infinity literal is refused naming its field); the candidates per robot and the
 objective evaluations the planner would make, before the candidate set is built. A plan
 whose numbers are not finite, or whose arithmetic overflows, is refused too, naming the
-request's largest number: JSON has no NaN."""
+request's largest and smallest numbers: JSON has no NaN."""
 
 from __future__ import annotations
 
@@ -201,44 +201,51 @@ def read_problem_path(path, limits: Limits):
 @contextmanager
 def overflow_named(data: Any, where: str):
     """An arithmetic error (a float's square that overflows, ...) raised in the block as
-    InputError naming the request's largest number, its usual cause."""
+    InputError naming the request's extreme numbers, its usual cause."""
     try:
         yield
     except ArithmeticError as error:
         raise InputError(
-            f"{where}: {type(error).__name__} while planning; {_too_large(data)}"
+            f"{where}: {type(error).__name__} while planning; {_scale(data)}"
         ) from None
 
 
 def plan_json(result, data: Any, where: str) -> dict:
     """``result.to_json()`` once every number in it is finite; InputError naming the first
-    that is not (and the request's largest number, the usual cause)."""
+    that is not (and the request's extreme numbers, the usual cause)."""
     values = result.to_json()
     for key in ("objective", "trace_robots", "trace_targets"):
         if not math.isfinite(values[key]):
             raise InputError(
-                f"{where}: {key}: {values[key]} at the chosen controls; {_too_large(data)}"
+                f"{where}: {key}: {values[key]} at the chosen controls; {_scale(data)}"
             )
     if not np.all(np.isfinite(result.controls)):
-        raise InputError(f"{where}: controls: not finite; {_too_large(data)}")
+        raise InputError(f"{where}: controls: not finite; {_scale(data)}")
     return values
 
 
-def _too_large(data: Any) -> str:
-    path, value = _largest(data)
-    return f"the numbers overflow at this scale (the largest: {path} = {value:.3g})"
+def _scale(data: Any) -> str:
+    numbers = list(_numbers(data))
+    (big, largest), (tiny, smallest) = (
+        max(numbers, key=lambda item: abs(item[1]), default=("(none)", 0.0)),
+        min(
+            (item for item in numbers if item[1] != 0),
+            key=lambda item: abs(item[1]),
+            default=("(none)", 0.0),
+        ),
+    )
+    return (
+        f"planning's arithmetic fails at this problem's numbers (largest: {big} = "
+        f"{largest:.3g}, smallest nonzero: {tiny} = {smallest:.3g})"
+    )
 
 
-def _largest(data: Any, path: str = "") -> tuple[str, float]:
-    """(dotted path, value) of the number of largest magnitude in parsed JSON."""
-    best = ("(none)", 0.0)
+def _numbers(data: Any, path: str = ""):
+    """(dotted path, value) of every number in parsed JSON."""
     if isinstance(data, int | float) and not isinstance(data, bool):
-        return path, float(data)
+        yield path, float(data)
     for key, value in _children(data):
-        found = _largest(value, f"{path}.{key}" if path else str(key))
-        if abs(found[1]) > abs(best[1]):
-            best = found
-    return best
+        yield from _numbers(value, f"{path}.{key}" if path else str(key))
 
 
 def dumps(value: Any, **options) -> str:
