@@ -191,29 +191,38 @@ def test_serve_answers_hostile_requests_with_errors_and_stays_available():
             # error of decoding, and a full queue refuses at once.
             slow = []
             asking = threading.Thread(
-                target=lambda: slow.append(request(session, SLOW, key="test/plan", timeout=30))
+                target=lambda: slow.append(
+                    (*request(session, SLOW, key="test/plan", timeout=30), time.perf_counter())
+                )
             )
             asking.start()
             time.sleep(0.5)
             with pytest.raises(TimeoutError):
                 request(session, VALID, key="test/plan", timeout=0.5)
             payload = json.dumps(VALID).encode()
-            waiting = [
-                session.get("test/plan", payload=payload, timeout=30.0) for _ in range(QUEUE)
-            ]
+            answers = []  # (arrival time, ok, reply) of QUEUE more requests
+
+            def arrived(reply):
+                body = json.loads(bytes((reply.ok or reply.err).payload))
+                answers.append((time.perf_counter(), reply.ok is not None, body))
+
+            for _ in range(QUEUE):
+                session.get("test/plan", arrived, payload=payload, timeout=30.0)
             asking.join(timeout=20)
-            ok, reply, wall_ms = slow[0]
+            ok, reply, wall_ms, replied = slow[0]
             assert not ok and reply["error"].startswith(
                 "deadline: planning this request took more than 2 s (--deadline)"
             ), reply
             assert 2e3 <= wall_ms < 4e3
-            answers = [
-                (r.ok is not None, json.loads(bytes((r.ok or r.err).payload)))
-                for handler in waiting
-                for r in handler
-            ]
-            assert sum(ok for ok, _ in answers) == QUEUE - 1  # one place: the timed-out one
-            refused = [reply for ok, reply in answers if not ok]
+            end = time.monotonic() + 10
+            while len(answers) < QUEUE and time.monotonic() < end:
+                time.sleep(0.01)
+            served = [(at, body) for at, ok, body in answers if ok]
+            assert len(served) == QUEUE - 1  # one place: the timed-out request's
+            assert all(body["controls"] == expected["controls"] for _, body in served)
+            # The first of them behind the timed-out one, answered by the warm standby.
+            assert min(at for at, _ in served) - replied < 0.05
+            refused = [body for at, ok, body in answers if not ok]
             assert refused == [{"error": f"busy: {QUEUE} requests are waiting; try later"}]
             still_serving(session, expected)
         finally:
