@@ -44,17 +44,15 @@ class Limits:
 # A JSON string (escapes included): removed before counting brackets.
 _STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"')
 _NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
-_OPEN = np.zeros(256, dtype=np.int64)
-_OPEN[list(b"[{")] = 1
-_OPEN[list(b"]}")] = -1
 
 
 def nesting_depth(payload: bytes) -> int:
     """The deepest nesting of arrays and objects in JSON text (brackets in strings do not
     count), without parsing it."""
-    brackets = _STRING.sub(b"", payload).translate(None, _NOT_BRACKETS)
-    steps = _OPEN[np.frombuffer(brackets, dtype=np.uint8)]
-    return int(np.cumsum(steps).max(initial=0))
+    brackets = np.frombuffer(_STRING.sub(b"", payload).translate(None, _NOT_BRACKETS), np.uint8)
+    opens = (brackets == ord("[")) | (brackets == ord("{"))
+    steps = opens.view(np.int8) * np.int8(2) - np.int8(1)  # +1 opens a level, -1 closes one
+    return int(np.cumsum(steps, dtype=np.int32).max(initial=0))
 
 
 class _LongInteger:
