@@ -78,6 +78,7 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(
         args.scenario, seed=args.seed, steps=args.steps, planner=args.planner, backend=args.backend
     )
+    _simulation_extras(scenario, args)
     return _simulate(scenario, run_scenario, args)
 
 
@@ -88,10 +89,43 @@ def _team(args: argparse.Namespace) -> int:
     scenario = load_scenario(
         args.scenario, seed=args.seed, steps=args.steps, transport=args.transport, loss=args.loss
     )
+    if scenario.team.transport == "zenoh":
+        _need("--transport zenoh" if args.transport else "team.transport: zenoh", "team", "zenoh")
+    _simulation_extras(scenario, args)
     note = planning_used(scenario)[1]
     if note is not None:
         _stderr(f"safetrack: {note}")
     return _simulate(scenario, run_team, args)
+
+
+def _need(what: str, extra: str, *modules: str) -> None:
+    """Stop before any work when ``what`` (a flag or a setting) needs an extra that is not
+    installed."""
+    import importlib
+
+    for module in modules:
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            raise InputError(
+                f"{what}: needs the `{extra}` extra (pip install 'safetrack[{extra}]')"
+            ) from None
+
+
+def _simulation_extras(scenario, args: argparse.Namespace) -> None:
+    """The extras the flags and the scenario of `run` and `team` need, checked before
+    anything runs."""
+    if args.mcap:
+        _need("--mcap", "viz", "foxglove")
+    if args.live:
+        _need("--live", "viz", "foxglove")
+    if scenario.backend == "quadrotor":
+        what = "--backend quadrotor" if getattr(args, "backend", None) else "backend: quadrotor"
+        _need(what, "quad", "rotorpy")
+    if scenario.planner.kind in ("nlp", "nlp-bounded"):
+        kind = scenario.planner.kind
+        what = f"--planner {kind}" if getattr(args, "planner", None) else f"planner.kind: {kind}"
+        _need(what, "nlp", "pydrake")
 
 
 def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
@@ -144,6 +178,7 @@ def _stderr(message: str) -> None:
 
 
 def _view(args: argparse.Namespace) -> int:
+    _need("view", "viz", "foxglove", "mcap")
     from safetrack.viz.foxglove import replay
 
     return replay(args.run_dir, args.port, say=_stderr)
@@ -196,6 +231,8 @@ def _compare(args: argparse.Namespace) -> int:
     if args.trials < 1:
         raise InputError(f"--trials: must be at least 1, got {args.trials}")
     planners = [p for p in args.planners.split(",") if p]
+    for planner in sorted({"nlp", "nlp-bounded"} & set(planners)):
+        _need(f"--planners {planner}", "nlp", "pydrake")
     executor = make_executor(args.executor, args.workers, args.scheduler)
     out = Path(args.out)
     update, close = _progress(args.quiet, "compare", "row")

@@ -259,7 +259,10 @@ def replay(run_dir: str | Path, port: int = 8765, say=print, loops: int | None =
     """Replay ``run_dir/run.mcap`` over the WebSocket server at the scenario's pace, over
     and over (``loops`` times; None: until Ctrl-C); the messages are the recording's own
     bytes on channels with its schemas."""
-    from mcap.reader import make_reader
+    try:
+        from mcap.reader import make_reader
+    except ImportError:
+        raise InputError("view: needs mcap (pip install 'safetrack[viz]')") from None
 
     foxglove, _ = _sdk()
     path = Path(run_dir) / "run.mcap"
