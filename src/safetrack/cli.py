@@ -135,9 +135,14 @@ def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("results") / scenario.name
     live = observer = None
     if args.live:  # stream each step to the Foxglove app while the run runs
-        from safetrack.viz.foxglove import Frame, LiveView
+        from safetrack.viz.foxglove import Frame, LiveView, live_columns
 
-        live = LiveView(args.port, network=simulate.__name__ == "run_team", say=_stderr)
+        network = None
+        if simulate.__name__ == "run_team":
+            from safetrack.team.launch import NETWORK_COLUMNS
+
+            network = NETWORK_COLUMNS
+        live = LiveView(args.port, live_columns(scenario), network, say=_stderr)
         observer = lambda step: live.publish(Frame(**step))  # noqa: E731
     update, close = _progress(args.quiet, scenario.name, "step")
     try:

@@ -1,9 +1,12 @@
 """Foxglove: run.mcap read back with the mcap reader; `view` and `--live` serve the
 Foxglove WebSocket protocol to a real client and free their port when they stop."""
 
+import csv
 import json
+import math
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -87,27 +90,58 @@ def test_a_scene_holds_the_robots_targets_and_edges_of_trajectory_npz(recorded):
     np.testing.assert_allclose(planned, data["est_robots"][t - 1] + data["u"][t - 1], atol=1e-9)
 
 
-def advertised(url_port, expected, timeout=20.0):
-    """Connect with the Foxglove subprotocol; the topics of the advertise messages."""
-    topics = set()
+def connected(port, subprotocol=SUBPROTOCOL, timeout=20.0):
+    """A websocket client of 127.0.0.1:``port`` asking for ``subprotocol`` (retried while
+    the server is not up yet)."""
     deadline = time.monotonic() + timeout
-    while True:  # the server may not be up yet
+    while True:
         try:
-            ws = connect(f"ws://127.0.0.1:{url_port}", subprotocols=[SUBPROTOCOL])
-            break
+            return connect(f"ws://127.0.0.1:{port}", subprotocols=[subprotocol])
         except OSError:
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.01)
-    with ws:
-        assert ws.subprotocol == SUBPROTOCOL
-        while not expected <= topics:
-            message = ws.recv(timeout=timeout)
-            if isinstance(message, str):
-                data = json.loads(message)
-                if data.get("op") == "advertise":
-                    topics |= {c["topic"] for c in data["channels"]}
-    return topics
+
+
+def advertised_channels(ws, expected, timeout=20.0):
+    """{topic: channel} of the advertise messages, once every topic of ``expected`` came."""
+    channels = {}
+    while not expected <= channels.keys():
+        message = ws.recv(timeout=timeout)
+        if isinstance(message, str):
+            data = json.loads(message)
+            if data.get("op") == "advertise":
+                channels |= {c["topic"]: c for c in data["channels"]}
+    return channels
+
+
+def advertised(url_port, expected, timeout=20.0, subprotocol=SUBPROTOCOL):
+    """Connect asking for ``subprotocol``; the topics of the advertise messages."""
+    with connected(url_port, subprotocol, timeout) as ws:
+        assert ws.subprotocol == subprotocol
+        return set(advertised_channels(ws, expected, timeout))
+
+
+def metrics_steps(ws, channels, last, timeout=20.0):
+    """Subscribe to every channel of ``channels`` (advertised_channels'); [(step, arrival
+    time)] of the /metrics messages until one of step ``last`` or later."""
+    ws.send(
+        json.dumps(
+            {
+                "op": "subscribe",
+                "subscriptions": [{"id": c["id"], "channelId": c["id"]} for c in channels.values()],
+            }
+        )
+    )
+    metrics, steps = channels["/metrics"]["id"], []
+    while not steps or steps[-1][0] < last:
+        message = ws.recv(timeout=timeout)
+        # Message Data: opcode 1, subscription id (u32), log time (u64), the payload.
+        if isinstance(message, bytes) and message[0] == 1:
+            subscription, _ = struct.unpack_from("<IQ", message, 1)
+            if subscription == metrics:
+                steps.append((json.loads(message[13:])["step"], time.monotonic()))
+    return steps
 
 
 def port_is_free(port):
@@ -129,6 +163,10 @@ def test_view_replays_to_a_foxglove_client_and_stops_on_ctrl_c(recorded):
         line = view.stderr.readline()
         assert "replaying" in line and "app.foxglove.dev" in line
         assert advertised(port, {"/scene", "/metrics"}) >= {"/scene", "/metrics"}
+        with connected(port) as ws:
+            channels = advertised_channels(ws, {"/scene", "/metrics"})
+            assert channels["/metrics"]["schemaName"] == "safetrack.Metrics"
+            assert metrics_steps(ws, channels, 0)  # the replay's messages come through
         view.send_signal(signal.SIGINT)
         assert view.wait(timeout=10) == 0
         assert port_is_free(port)
@@ -167,3 +205,71 @@ def test_team_mode_records_its_network_too(tmp_path):
     network = [m for name, _, m in messages if name == "/network"]
     assert [row["step"] for row in network] == [0, 1, 2, 3]
     assert all(row["live_robots"] == 4 for row in network)
+    _, schemas = recorded_schemas(tmp_path / "run.mcap")
+    name, encoding, schema = schemas["/network"]
+    assert (name, encoding, schema["title"]) == ("safetrack.Network", "jsonschema", name)
+    assert list(schema["properties"]) == csv_header(tmp_path / "network.csv")
+    assert {field["type"] for field in schema["properties"].values()} == {"number"}
+    assert_rows_follow(schema, network)
+    metrics = schemas["/metrics"][2]
+    assert list(metrics["properties"]) == csv_header(tmp_path / "metrics.csv")
+    assert_rows_follow(metrics, [m for name, _, m in messages if name == "/metrics"])
+
+
+def csv_header(path):
+    with open(path, newline="") as handle:
+        return next(csv.reader(handle))
+
+
+def assert_rows_follow(schema, rows):
+    """Every row a JSON object of the schema's fields: strings and numbers as it says."""
+    properties = schema["properties"]
+    for row in rows:
+        assert set(row) <= set(properties), set(row) - set(properties)
+        for key, value in row.items():
+            if properties[key]["type"] == "string":
+                assert isinstance(value, str), (key, value)
+            else:
+                assert isinstance(value, int | float) and not isinstance(value, bool), (key, value)
+
+
+def recorded_schemas(path):
+    """(header profile, {topic: (schema name, encoding, parsed schema)}) by the mcap reader."""
+    with open(path, "rb") as handle:
+        reader = make_reader(handle)
+        profile = reader.get_header().profile
+        summary = reader.get_summary()
+        schemas = {}
+        for channel in summary.channels.values():
+            schema = summary.schemas[channel.schema_id]
+            parsed = json.loads(schema.data) if schema.encoding == "jsonschema" else None
+            schemas[channel.topic] = (schema.name, schema.encoding, parsed)
+    return profile, schemas
+
+
+def test_the_metrics_channel_has_a_named_schema_of_metrics_csvs_columns(recorded):
+    profile, schemas = recorded_schemas(recorded / "run.mcap")
+    assert profile == "safetrack"
+    assert schemas["/scene"][:2] == ("foxglove.SceneUpdate", "protobuf")
+    name, encoding, schema = schemas["/metrics"]
+    assert (name, encoding, schema["title"], schema["type"]) == (
+        "safetrack.Metrics",
+        "jsonschema",
+        "safetrack.Metrics",
+        "object",
+    )
+    assert list(schema["properties"]) == csv_header(recorded / "metrics.csv")
+    # One type per field: the apps' schema readers take no list such as ["number", "null"].
+    types = {key: field["type"] for key, field in schema["properties"].items()}
+    assert {k for k, t in types.items() if t == "string"} == {"qp_status", "qp_mode", "qp_active"}
+    assert set(types.values()) == {"string", "number"}
+    rows = [m for name, _, m in read_mcap(recorded / "run.mcap") if name == "/metrics"]
+    assert len(rows) == 7
+    assert_rows_follow(schema, rows)
+
+
+def test_a_value_that_is_not_finite_is_left_out_of_its_message():
+    from safetrack.viz.foxglove import _json_row
+
+    row = {"step": 3, "lambda2_est": math.nan, "min_dist_true": math.inf, "qp_mode": "nominal"}
+    assert _json_row(row) == {"step": 3, "qp_mode": "nominal"}

@@ -102,10 +102,15 @@ def _posterior0(result: RunResult) -> dict:
     }
 
 
+def csv_columns(rows: list[dict], known: tuple[str, ...] = COLUMNS) -> list[str]:
+    """The header of the CSV file of ``rows``: ``known``, then a backend's columns in order."""
+    extra = [k for row in rows for k in row if k not in known]
+    return list(known) + list(dict.fromkeys(extra))
+
+
 def metrics_csv(rows: list[dict], known: tuple[str, ...] = COLUMNS) -> str:
     buffer = io.StringIO()
-    extra = [k for row in rows for k in row if k not in known]
-    columns = list(known) + list(dict.fromkeys(extra))  # a backend's columns, in order
+    columns = csv_columns(rows, known)
     writer = csv.DictWriter(buffer, fieldnames=columns, restval="", lineterminator="\n")
     writer.writeheader()
     for row in rows:

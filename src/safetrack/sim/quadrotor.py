@@ -34,6 +34,8 @@ except ImportError:  # the `quad` extra is not installed
     Multirotor = None
 
 GRAVITY = 9.81
+# The metrics.csv columns this backend adds to every step after the first.
+STEP_COLUMNS = ("tracking_error_max", "altitude_min", "altitude_max")
 
 
 def min_jerk(s: float) -> tuple[float, float, float]:
@@ -273,11 +275,13 @@ class QuadrotorRobots:
         self.tracking_errors.append(error)
         self.history_3d.append(self.positions_3d())
         altitude = self.positions_3d()[:, 2]
-        self._last = {
-            "tracking_error_max": float(error.max()),
-            "altitude_min": float(altitude.min()),
-            "altitude_max": float(altitude.max()),
-        }
+        self._last = dict(
+            zip(
+                STEP_COLUMNS,
+                (float(error.max()), float(altitude.min()), float(altitude.max())),
+                strict=True,
+            )
+        )
         return self.positions
 
     def step_metrics(self) -> dict:

@@ -11,6 +11,10 @@ Channels, one message per step t = 0..T, logged at the scenario's clock t * dt:
   safety filter certified, estimate + u; from step 1). Dead robots (team mode) are left
   out. Robots fly at z = 0.5 m and targets sit at z = 0 so that both are visible.
 - ``/metrics``: the metrics.csv row as JSON; ``/network`` (team mode): network.csv's row.
+  Each has a JSON Schema of its own (``safetrack.Metrics``, ``safetrack.Network``) naming
+  every column, so that the app offers the fields to plot. A value that is not finite
+  (``nan`` in the CSV) is left out of its message: the app's schema reader takes one type
+  per field, so "number or null" cannot be said, and JSON has no NaN.
 """
 
 from __future__ import annotations
@@ -27,6 +31,11 @@ from safetrack.errors import InputError
 
 ROBOT_Z, TARGET_Z = 0.5, 0.0
 ELLIPSE_POINTS = 32
+# The MCAP header's profile: the spec's well-known ones (ros1, ros2) do not apply; a
+# custom name says whose conventions (reference 9) the recording follows.
+PROFILE = "safetrack"
+# The metrics.csv columns that hold text; every other column of both CSVs is a number.
+STRING_COLUMNS = frozenset({"qp_status", "qp_mode", "qp_active"})
 
 
 def _sdk():
@@ -185,24 +194,54 @@ def _timestamp(seconds: float):
 
 
 def _json_row(row: dict) -> dict:
-    """A metrics or network row with plain JSON numbers (NaN and inf as null)."""
+    """A metrics or network row as plain JSON: a value that is not finite is left out."""
+    return {k: v for k, v in row.items() if not (isinstance(v, float) and not math.isfinite(v))}
+
+
+def row_schema(title: str, columns) -> dict:
+    """The JSON Schema of a /metrics or /network message: each CSV column a string or a
+    number; none required (a value that is not finite is left out)."""
     return {
-        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()
+        "title": title,
+        "type": "object",
+        "properties": {
+            column: {"type": "string" if column in STRING_COLUMNS else "number"}
+            for column in columns
+        },
     }
 
 
-class _Channels:
-    """/scene, /metrics and (team mode) /network on one Foxglove context."""
+def live_columns(scenario) -> list[str]:
+    """The metrics.csv columns a run of ``scenario`` will have, known before it runs."""
+    from safetrack.sim.metrics import COLUMNS
 
-    def __init__(self, context, network: bool):
+    columns = list(COLUMNS)
+    if scenario.backend == "quadrotor":
+        from safetrack.sim.quadrotor import STEP_COLUMNS
+
+        columns += STEP_COLUMNS
+    return columns
+
+
+class _Channels:
+    """/scene, /metrics and (team mode, ``network_columns`` given) /network on one Foxglove
+    context."""
+
+    def __init__(self, context, metrics_columns, network_columns=None):
         foxglove, _ = _sdk()
         from foxglove.channels import SceneUpdateChannel
 
         self.scene = SceneUpdateChannel("/scene", context=context)
-        self.metrics = foxglove.Channel("/metrics", message_encoding="json", context=context)
+        self.metrics = foxglove.Channel(
+            "/metrics", schema=row_schema("safetrack.Metrics", metrics_columns), context=context
+        )
         self.network = (
-            foxglove.Channel("/network", message_encoding="json", context=context)
-            if network
+            foxglove.Channel(
+                "/network",
+                schema=row_schema("safetrack.Network", network_columns),
+                context=context,
+            )
+            if network_columns is not None
             else None
         )
 
@@ -216,14 +255,25 @@ class _Channels:
 
 def write_mcap(result, path: str | Path) -> Path:
     """``run.mcap`` of a finished run, written to a temporary name and renamed."""
-    from safetrack.io import atomic_path
-
     foxglove, _ = _sdk()
+    from foxglove.mcap import MCAPWriteOptions
+
+    from safetrack.io import atomic_path
+    from safetrack.sim.output import csv_columns
+
     path = Path(path)
+    network_columns = None
+    if result.network:
+        from safetrack.team.launch import NETWORK_COLUMNS
+
+        network_columns = csv_columns(result.network, NETWORK_COLUMNS)
     with atomic_path(path) as tmp:
         context = foxglove.Context()
-        with foxglove.open_mcap(str(tmp), allow_overwrite=True, context=context):
-            channels = _Channels(context, network=bool(result.network))
+        options = MCAPWriteOptions(profile=PROFILE)
+        with foxglove.open_mcap(
+            str(tmp), allow_overwrite=True, context=context, writer_options=options
+        ):
+            channels = _Channels(context, csv_columns(result.metrics), network_columns)
             for frame in frames(result):
                 channels.log(frame)
     return path
@@ -239,13 +289,17 @@ def start_server(port: int, context):
 
 
 class LiveView:
-    """A run streamed while it runs: start it, ``publish(frame)`` each step, ``close()``."""
+    """A run streamed while it runs: start it, ``publish(frame)`` each step, ``close()``.
+    ``metrics_columns``: :func:`live_columns`; ``network_columns`` (team mode):
+    network.csv's."""
 
-    def __init__(self, port: int = 8765, network: bool = False, say=print):
+    def __init__(self, port=8765, metrics_columns=None, network_columns=None, say=print):
+        from safetrack.sim.metrics import COLUMNS
+
         foxglove, _ = _sdk()
         self.context = foxglove.Context()
+        self.channels = _Channels(self.context, metrics_columns or COLUMNS, network_columns)
         self.server = start_server(port, self.context)
-        self.channels = _Channels(self.context, network)
         say(f"live view: {self.server.app_url()} (ws://127.0.0.1:{self.server.port})")
 
     def publish(self, frame: Frame) -> None:
