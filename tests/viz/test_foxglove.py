@@ -1,5 +1,6 @@
 """Foxglove: run.mcap read back with the mcap reader; `view` and `--live` serve the
-Foxglove WebSocket protocol to a real client and free their port when they stop."""
+Foxglove WebSocket protocol to a real client, under both of its subprotocol names, and
+free their port when they stop."""
 
 import csv
 import json
@@ -16,6 +17,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
+from websockets.exceptions import InvalidMessage
 from websockets.sync.client import connect
 
 from safetrack.cli import main
@@ -23,6 +25,7 @@ from safetrack.safety.connectivity import adjacency
 from safetrack.team.zenoh_transport import free_port
 
 SUBPROTOCOL = "foxglove.sdk.v1"
+LEGACY = "foxglove.websocket.v1"  # what Lichtblick and older Foxglove apps ask for
 
 
 def read_mcap(path):
@@ -163,10 +166,12 @@ def test_view_replays_to_a_foxglove_client_and_stops_on_ctrl_c(recorded):
         line = view.stderr.readline()
         assert "replaying" in line and "app.foxglove.dev" in line
         assert advertised(port, {"/scene", "/metrics"}) >= {"/scene", "/metrics"}
-        with connected(port) as ws:
-            channels = advertised_channels(ws, {"/scene", "/metrics"})
-            assert channels["/metrics"]["schemaName"] == "safetrack.Metrics"
-            assert metrics_steps(ws, channels, 0)  # the replay's messages come through
+        for subprotocol in (LEGACY, SUBPROTOCOL):  # Lichtblick's name, then the SDK's
+            with connected(port, subprotocol) as ws:
+                assert ws.subprotocol == subprotocol
+                channels = advertised_channels(ws, {"/scene", "/metrics"})
+                assert channels["/metrics"]["schemaName"] == "safetrack.Metrics"
+                assert metrics_steps(ws, channels, 0)  # the replay's messages come through
         view.send_signal(signal.SIGINT)
         assert view.wait(timeout=10) == 0
         assert port_is_free(port)
@@ -273,3 +278,42 @@ def test_a_value_that_is_not_finite_is_left_out_of_its_message():
 
     row = {"step": 3, "lambda2_est": math.nan, "min_dist_true": math.inf, "qp_mode": "nominal"}
     assert _json_row(row) == {"step": 3, "qp_mode": "nominal"}
+
+
+def test_the_bridge_bounds_what_a_connection_can_ask():
+    """A header that never ends is dropped, connections beyond MAX_CLIENTS are refused,
+    and the server serves on afterwards; stopping frees the port."""
+    import foxglove
+
+    from safetrack.viz.foxglove import Server
+    from safetrack.viz.ws_bridge import MAX_CLIENTS, MAX_HEADER_BYTES
+
+    server = Server(0, foxglove.Context())
+    port = server.port
+    idle = []
+    try:
+        with socket.create_connection(("127.0.0.1", port)) as flood:
+            flood.sendall(b"GET / HTTP/1.1\r\nX: " + b"a" * MAX_HEADER_BYTES)
+            flood.settimeout(10)
+            assert flood.recv(1) == b""  # closed by the bridge
+        idle = [socket.create_connection(("127.0.0.1", port)) for _ in range(MAX_CLIENTS)]
+        time.sleep(0.2)  # the bridge has taken them in
+        with pytest.raises(InvalidMessage):  # closed before any HTTP reply
+            connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=5)
+        for sock in idle:
+            sock.close()
+        deadline = time.monotonic() + 10
+        while True:
+            try:
+                with connect(f"ws://127.0.0.1:{port}", subprotocols=[LEGACY]) as ws:
+                    assert json.loads(ws.recv(timeout=5))["op"] == "serverInfo"
+                break
+            except (OSError, InvalidMessage):  # the refused ones may still be closing
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+    finally:
+        for sock in idle:
+            sock.close()
+        server.stop()
+    assert port_is_free(port)

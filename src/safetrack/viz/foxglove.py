@@ -15,6 +15,9 @@ Channels, one message per step t = 0..T, logged at the scenario's clock t * dt:
   every column, so that the app offers the fields to plot. A value that is not finite
   (``nan`` in the CSV) is left out of its message: the app's schema reader takes one type
   per field, so "number or null" cannot be said, and JSON has no NaN.
+
+The servers (live and replay) listen through :mod:`safetrack.viz.ws_bridge`, which also
+admits clients that ask for the protocol's older name (Lichtblick, older Foxglove apps).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 
@@ -279,13 +283,35 @@ def write_mcap(result, path: str | Path) -> Path:
     return path
 
 
-def start_server(port: int, context):
-    """The Foxglove WebSocket server on 127.0.0.1:``port`` (0: a free port)."""
-    foxglove, _ = _sdk()
-    try:
-        return foxglove.start_server(host="127.0.0.1", port=port, context=context, name="safetrack")
-    except Exception as error:  # the SDK raises its own error types for a busy port
-        raise InputError(f"--port: cannot serve on 127.0.0.1:{port} ({error})") from None
+class Server:
+    """The Foxglove WebSocket server, reached at 127.0.0.1:``port`` (0: a free port)
+    through the bridge that also admits ``foxglove.websocket.v1`` clients; the SDK's own
+    server listens on a free loopback port behind it."""
+
+    def __init__(self, port: int, context):
+        from safetrack.viz.ws_bridge import Bridge
+
+        foxglove, _ = _sdk()
+        self.sdk = foxglove.start_server(
+            host="127.0.0.1", port=0, context=context, name="safetrack"
+        )
+        try:
+            self.bridge = Bridge(port, self.sdk.port)
+        except (OSError, OverflowError) as error:
+            self.sdk.stop()
+            raise InputError(f"--port: cannot serve on 127.0.0.1:{port} ({error})") from None
+        self.port = self.bridge.port
+        self.ws_url = f"ws://127.0.0.1:{self.port}"
+
+    def app_url(self) -> str:
+        """The Foxglove web app's address that opens this server as its data source."""
+        return "https://app.foxglove.dev?ds=foxglove-websocket&ds.url=" + quote(
+            self.ws_url, safe=""
+        )
+
+    def stop(self) -> None:
+        self.bridge.stop()
+        self.sdk.stop()
 
 
 class LiveView:
@@ -299,8 +325,8 @@ class LiveView:
         foxglove, _ = _sdk()
         self.context = foxglove.Context()
         self.channels = _Channels(self.context, metrics_columns or COLUMNS, network_columns)
-        self.server = start_server(port, self.context)
-        say(f"live view: {self.server.app_url()} (ws://127.0.0.1:{self.server.port})")
+        self.server = Server(port, self.context)
+        say(f"live view: {self.server.app_url()} ({self.server.ws_url})")
 
     def publish(self, frame: Frame) -> None:
         self.channels.log(frame)
@@ -341,8 +367,8 @@ def replay(run_dir: str | Path, port: int = 8765, say=print, loops: int | None =
             else None,
             context=context,
         )
-    server = start_server(port, context)
-    say(f"replaying {path} at {server.app_url()} (ws://127.0.0.1:{server.port}; Ctrl-C to stop)")
+    server = Server(port, context)
+    say(f"replaying {path} at {server.app_url()} ({server.ws_url}; Ctrl-C to stop)")
     done = 0
     try:
         while loops is None or done < loops:
