@@ -51,3 +51,11 @@ def test_a_missing_extra_is_one_line_before_any_work(
     assert len(lines) == 1 and named in lines[0], lines
     assert f"pip install 'safetrack[{named.split('`')[1]}]'" in lines[0]
     assert "Traceback" not in captured.err and captured.out == ""
+
+
+def test_wait_without_live_is_refused(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "paper-n4m5", *STEPS, "--wait"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines == ["safetrack: error: --wait: only with --live"]
+    assert not list(tmp_path.iterdir())

@@ -113,12 +113,14 @@ def _need(what: str, extra: str, *modules: str) -> None:
 
 
 def _simulation_extras(scenario, args: argparse.Namespace) -> None:
-    """The extras the flags and the scenario of `run` and `team` need, checked before
-    anything runs."""
+    """The extras the flags and the scenario of `run` and `team` need, and --wait's
+    partner, checked before anything runs."""
     if args.mcap:
         _need("--mcap", "viz", "foxglove")
     if args.live:
         _need("--live", "viz", "foxglove")
+    if args.wait and not args.live:
+        raise InputError("--wait: only with --live")
     if scenario.backend == "quadrotor":
         what = "--backend quadrotor" if getattr(args, "backend", None) else "backend: quadrotor"
         _need(what, "quad", "rotorpy")
@@ -126,6 +128,27 @@ def _simulation_extras(scenario, args: argparse.Namespace) -> None:
         kind = scenario.planner.kind
         what = f"--planner {kind}" if getattr(args, "planner", None) else f"planner.kind: {kind}"
         _need(what, "nlp", "pydrake")
+
+
+def _paced(dt: float, observer):
+    """``observer`` called with step t no earlier than t * dt of wall time after step 0 (a
+    step that takes longer than dt is late, not skipped)."""
+    import time
+
+    start = None
+
+    def pace(step: dict) -> None:
+        nonlocal start
+        now = time.monotonic()
+        if start is None:
+            start = now
+        delay = start + step["t"] * dt - now
+        if delay > 0:
+            time.sleep(delay)
+        if observer is not None:
+            observer(step)
+
+    return pace
 
 
 def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
@@ -144,8 +167,12 @@ def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
             network = NETWORK_COLUMNS
         live = LiveView(args.port, live_columns(scenario), network, say=_stderr)
         observer = lambda step: live.publish(Frame(**step))  # noqa: E731
+    if args.realtime:
+        observer = _paced(scenario.dt, observer)
     update, close = _progress(args.quiet, scenario.name, "step")
     try:
+        if live is not None and args.wait:
+            live.wait_for_client(say=_stderr)
         result = simulate(
             scenario,
             progress=None if update is None else lambda t: update(t, scenario.steps),
@@ -280,6 +307,12 @@ def _simulation_arguments(parser: argparse.ArgumentParser) -> None:
         "--live", action="store_true", help="stream to the Foxglove app while running"
     )
     parser.add_argument("--port", type=int, default=8765, help="--live's WebSocket port [8765]")
+    parser.add_argument(
+        "--wait", action="store_true", help="with --live: start once a client subscribes"
+    )
+    parser.add_argument(
+        "--realtime", action="store_true", help="pace the steps at the scenario's dt"
+    )
 
 
 class _Parser(argparse.ArgumentParser):

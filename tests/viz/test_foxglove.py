@@ -21,6 +21,7 @@ from websockets.exceptions import InvalidMessage
 from websockets.sync.client import connect
 
 from safetrack.cli import main
+from safetrack.config import builtin_scenarios
 from safetrack.safety.connectivity import adjacency
 from safetrack.team.zenoh_transport import free_port
 
@@ -278,6 +279,99 @@ def test_a_value_that_is_not_finite_is_left_out_of_its_message():
 
     row = {"step": 3, "lambda2_est": math.nan, "min_dist_true": math.inf, "qp_mode": "nominal"}
     assert _json_row(row) == {"step": 3, "qp_mode": "nominal"}
+
+
+def quick_scenario(tmp_path, dt):
+    """paper-n4m5 with its step ``dt`` seconds long, as a scenario file."""
+    text = builtin_scenarios()["paper-n4m5"]
+    assert "\ndt: 1.0\n" in text
+    path = tmp_path / "quick.yaml"
+    path.write_text(text.replace("\ndt: 1.0\n", f"\ndt: {dt}\n"))
+    return path
+
+
+def test_live_wait_holds_the_run_for_a_lichtblick_client_and_realtime_paces_it(tmp_path, capsys):
+    """A client asking for foxglove.websocket.v1 connects to --live --wait well after the
+    server is up and receives step 0 and every step after it; with --realtime they come dt
+    apart."""
+    port, dt, steps = free_port(), 0.5, 6
+    seen = {}
+
+    def client():
+        deadline = time.monotonic() + 20
+        while True:  # the server is up once it takes a connection
+            try:
+                socket.create_connection(("127.0.0.1", port)).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+        time.sleep(1.5)  # a run that did not wait would be past step 0, and over
+        with connected(port, LEGACY) as ws:
+            seen["subprotocol"] = ws.subprotocol
+            channels = advertised_channels(ws, {"/scene", "/metrics"})
+            seen["schema"] = json.loads(channels["/metrics"]["schema"])
+            seen["steps"] = metrics_steps(ws, channels, steps)
+
+    thread = threading.Thread(target=client)
+    thread.start()
+    args = ["run", str(quick_scenario(tmp_path, dt)), "--steps", str(steps), "--live", "--wait"]
+    args += ["--realtime", "--port", str(port), "--out", str(tmp_path / "out")]
+    try:
+        assert main([*args, "--quiet", "--no-animation"]) == 0
+    finally:
+        thread.join(timeout=30)
+    assert seen["subprotocol"] == LEGACY
+    # The live schema, set before the run, names the columns the run then wrote.
+    assert list(seen["schema"]["properties"]) == csv_header(tmp_path / "out" / "metrics.csv")
+    received = [step for step, _ in seen["steps"]]
+    assert received == list(range(steps + 1))  # step 0 included: the run waited
+    # Step t is sent no earlier than t * dt after step 0; it arrives no earlier than that
+    # after step 0 did, less step 0's own delay (loopback, two busy cores: bounded loosely).
+    arrivals = [t for _, t in seen["steps"]]
+    assert all(late - arrivals[0] >= t * dt - 0.25 for t, late in enumerate(arrivals)), arrivals
+    assert "waiting for a Foxglove client" in capsys.readouterr().err
+    assert port_is_free(port)
+
+
+def test_ctrl_c_while_waiting_for_a_client_stops_cleanly(tmp_path):
+    port, out = free_port(), tmp_path / "out"
+    args = ["run", "paper-n4m5", "--steps", "3", "--live", "--wait", "--port", str(port)]
+    run = subprocess.Popen(
+        [sys.executable, "-m", "safetrack.cli", *args, "--out", str(out), "--no-animation"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        lines = [run.stderr.readline() for _ in range(2)]
+        assert "live view:" in lines[0] and "waiting for a Foxglove client" in lines[1], lines
+        run.send_signal(signal.SIGINT)
+        assert run.wait(timeout=20) == 130
+        rest = run.stderr.read()
+        assert "interrupted" in rest and "Traceback" not in rest
+        assert not out.exists()  # nothing written
+        assert port_is_free(port)
+    finally:
+        if run.poll() is None:
+            run.kill()
+
+
+def test_realtime_alone_paces_the_run_and_changes_no_result(tmp_path):
+    """paper-n4m5's dt is 1 s: 4 paced steps take 4 s however fast they compute, far more
+    than the unpaced run's steps; the results stay the same."""
+    steps = 4
+    common = ["paper-n4m5", "--steps", str(steps), "--quiet", "--no-animation"]
+    start = time.monotonic()
+    assert main(["run", *common, "--out", str(tmp_path / "plain")]) == 0
+    plain_s = time.monotonic() - start
+    start = time.monotonic()
+    assert main(["run", *common, "--realtime", "--out", str(tmp_path / "paced")]) == 0
+    paced_s = time.monotonic() - start
+    assert paced_s >= steps * 1.0 and paced_s >= plain_s + steps * 1.0 / 2, (plain_s, paced_s)
+    plain, paced = (np.load(tmp_path / name / "trajectory.npz") for name in ("plain", "paced"))
+    assert plain.files == paced.files
+    for key in plain.files:
+        np.testing.assert_array_equal(plain[key], paced[key], err_msg=key)
 
 
 def test_the_bridge_bounds_what_a_connection_can_ask():

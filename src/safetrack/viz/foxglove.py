@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -286,14 +287,15 @@ def write_mcap(result, path: str | Path) -> Path:
 class Server:
     """The Foxglove WebSocket server, reached at 127.0.0.1:``port`` (0: a free port)
     through the bridge that also admits ``foxglove.websocket.v1`` clients; the SDK's own
-    server listens on a free loopback port behind it."""
+    server listens on a free loopback port behind it. ``listener``: the SDK's
+    ServerListener."""
 
-    def __init__(self, port: int, context):
+    def __init__(self, port: int, context, listener=None):
         from safetrack.viz.ws_bridge import Bridge
 
         foxglove, _ = _sdk()
         self.sdk = foxglove.start_server(
-            host="127.0.0.1", port=0, context=context, name="safetrack"
+            host="127.0.0.1", port=0, context=context, name="safetrack", server_listener=listener
         )
         try:
             self.bridge = Bridge(port, self.sdk.port)
@@ -315,18 +317,33 @@ class Server:
 
 
 class LiveView:
-    """A run streamed while it runs: start it, ``publish(frame)`` each step, ``close()``.
-    ``metrics_columns``: :func:`live_columns`; ``network_columns`` (team mode):
-    network.csv's."""
+    """A run streamed while it runs: start it, ``wait_for_client()`` if wanted,
+    ``publish(frame)`` each step, ``close()``. ``metrics_columns``: :func:`live_columns`;
+    ``network_columns`` (team mode): network.csv's."""
 
     def __init__(self, port=8765, metrics_columns=None, network_columns=None, say=print):
+        foxglove, _ = _sdk()
+        from foxglove.websocket import ServerListener
+
         from safetrack.sim.metrics import COLUMNS
 
-        foxglove, _ = _sdk()
+        subscribed = self.subscribed = threading.Event()
+
+        class Subscribed(ServerListener):
+            def on_subscribe(self, client, channel) -> None:
+                subscribed.set()
+
         self.context = foxglove.Context()
         self.channels = _Channels(self.context, metrics_columns or COLUMNS, network_columns)
-        self.server = Server(port, self.context)
+        self.server = Server(port, self.context, Subscribed())
         say(f"live view: {self.server.app_url()} ({self.server.ws_url})")
+
+    def wait_for_client(self, say=print) -> None:
+        """Return once a client has subscribed to a channel (a client that subscribes to
+        none would be sent nothing); Ctrl-C raises KeyboardInterrupt here."""
+        say("live view: waiting for a Foxglove client to subscribe (Ctrl-C to stop)")
+        while not self.subscribed.wait(0.1):  # a timed wait lets Ctrl-C through
+            pass
 
     def publish(self, frame: Frame) -> None:
         self.channels.log(frame)
