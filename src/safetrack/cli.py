@@ -105,6 +105,7 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(
         args.scenario, seed=args.seed, steps=args.steps, planner=args.planner, backend=args.backend
     )
+    _simulation_extras(scenario, args)
     return _simulate(scenario, run_scenario, args)
 
 
@@ -115,10 +116,66 @@ def _team(args: argparse.Namespace) -> int:
     scenario = load_scenario(
         args.scenario, seed=args.seed, steps=args.steps, transport=args.transport, loss=args.loss
     )
+    if scenario.team.transport == "zenoh":
+        _need("--transport zenoh" if args.transport else "team.transport: zenoh", "team", "zenoh")
+    _simulation_extras(scenario, args)
     note = planning_used(scenario)[1]
     if note is not None:
         _stderr(f"safetrack: {note}")
     return _simulate(scenario, run_team, args)
+
+
+def _need(what: str, extra: str, *modules: str) -> None:
+    """Stop before any work when ``what`` (a flag or a setting) needs an extra that is not
+    installed."""
+    import importlib
+
+    for module in modules:
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            raise InputError(
+                f"{what}: needs the `{extra}` extra (pip install 'safetrack[{extra}]')"
+            ) from None
+
+
+def _simulation_extras(scenario, args: argparse.Namespace) -> None:
+    """The extras the flags and the scenario of `run` and `team` need, and --wait's
+    partner, checked before anything runs."""
+    if args.mcap:
+        _need("--mcap", "viz", "foxglove")
+    if args.live:
+        _need("--live", "viz", "foxglove")
+    if args.wait and not args.live:
+        raise InputError("--wait: only with --live")
+    if scenario.backend == "quadrotor":
+        what = "--backend quadrotor" if getattr(args, "backend", None) else "backend: quadrotor"
+        _need(what, "quad", "rotorpy")
+    if scenario.planner.kind in ("nlp", "nlp-bounded"):
+        kind = scenario.planner.kind
+        what = f"--planner {kind}" if getattr(args, "planner", None) else f"planner.kind: {kind}"
+        _need(what, "nlp", "pydrake")
+
+
+def _paced(dt: float, observer):
+    """``observer`` called with step t no earlier than t * dt of wall time after step 0 (a
+    step that takes longer than dt is late, not skipped)."""
+    import time
+
+    start = None
+
+    def pace(step: dict) -> None:
+        nonlocal start
+        now = time.monotonic()
+        if start is None:
+            start = now
+        delay = start + step["t"] * dt - now
+        if delay > 0:
+            time.sleep(delay)
+        if observer is not None:
+            observer(step)
+
+    return pace
 
 
 def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
@@ -128,12 +185,21 @@ def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("results") / scenario.name
     live = observer = None
     if args.live:  # stream each step to the Foxglove app while the run runs
-        from safetrack.viz.foxglove import Frame, LiveView
+        from safetrack.viz.foxglove import Frame, LiveView, live_columns
 
-        live = LiveView(args.port, network=simulate.__name__ == "run_team", say=_stderr)
+        network = None
+        if simulate.__name__ == "run_team":
+            from safetrack.team.launch import NETWORK_COLUMNS
+
+            network = NETWORK_COLUMNS
+        live = LiveView(args.port, live_columns(scenario), network, say=_stderr)
         observer = lambda step: live.publish(Frame(**step))  # noqa: E731
+    if args.realtime:
+        observer = _paced(scenario.dt, observer)
     update, close = _progress(args.quiet, scenario.name, "step")
     try:
+        if live is not None and args.wait:
+            live.wait_for_client(say=_stderr)
         result = simulate(
             scenario,
             progress=None if update is None else lambda t: update(t, scenario.steps),
@@ -174,6 +240,7 @@ def _stderr(message: str) -> None:
 
 
 def _view(args: argparse.Namespace) -> int:
+    _need("view", "viz", "foxglove", "mcap")
     from safetrack.viz.foxglove import replay
 
     return replay(args.run_dir, args.port, say=_stderr)
@@ -226,6 +293,8 @@ def _compare(args: argparse.Namespace) -> int:
     if args.trials < 1:
         raise InputError(f"--trials: must be at least 1, got {args.trials}")
     planners = [p for p in args.planners.split(",") if p]
+    for planner in sorted({"nlp", "nlp-bounded"} & set(planners)):
+        _need(f"--planners {planner}", "nlp", "pydrake")
     executor = make_executor(args.executor, args.workers, args.scheduler)
     out = Path(args.out)
     update, close = _progress(args.quiet, "compare", "row")
@@ -268,6 +337,12 @@ def _simulation_arguments(parser: argparse.ArgumentParser) -> None:
         "--live", action="store_true", help="stream to the Foxglove app while running"
     )
     parser.add_argument("--port", type=int, default=8765, help="--live's WebSocket port [8765]")
+    parser.add_argument(
+        "--wait", action="store_true", help="with --live: start once a client subscribes"
+    )
+    parser.add_argument(
+        "--realtime", action="store_true", help="pace the steps at the scenario's dt"
+    )
 
 
 def _limit_arguments(parser: argparse.ArgumentParser) -> None:

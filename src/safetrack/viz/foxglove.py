@@ -11,15 +11,24 @@ Channels, one message per step t = 0..T, logged at the scenario's clock t * dt:
   safety filter certified, estimate + u; from step 1). Dead robots (team mode) are left
   out. Robots fly at z = 0.5 m and targets sit at z = 0 so that both are visible.
 - ``/metrics``: the metrics.csv row as JSON; ``/network`` (team mode): network.csv's row.
+  Each has a JSON Schema of its own (``safetrack.Metrics``, ``safetrack.Network``) naming
+  every column, so that the app offers the fields to plot. A value that is not finite
+  (``nan`` in the CSV) is left out of its message: the app's schema reader takes one type
+  per field, so "number or null" cannot be said, and JSON has no NaN.
+
+The servers (live and replay) listen through :mod:`safetrack.viz.ws_bridge`, which also
+admits clients that ask for the protocol's older name (Lichtblick, older Foxglove apps).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 
@@ -27,6 +36,11 @@ from safetrack.errors import InputError
 
 ROBOT_Z, TARGET_Z = 0.5, 0.0
 ELLIPSE_POINTS = 32
+# The MCAP header's profile: the spec's well-known ones (ros1, ros2) do not apply; a
+# custom name says whose conventions (reference 9) the recording follows.
+PROFILE = "safetrack"
+# The metrics.csv columns that hold text; every other column of both CSVs is a number.
+STRING_COLUMNS = frozenset({"qp_status", "qp_mode", "qp_active"})
 
 
 def _sdk():
@@ -185,24 +199,54 @@ def _timestamp(seconds: float):
 
 
 def _json_row(row: dict) -> dict:
-    """A metrics or network row with plain JSON numbers (NaN and inf as null)."""
+    """A metrics or network row as plain JSON: a value that is not finite is left out."""
+    return {k: v for k, v in row.items() if not (isinstance(v, float) and not math.isfinite(v))}
+
+
+def row_schema(title: str, columns) -> dict:
+    """The JSON Schema of a /metrics or /network message: each CSV column a string or a
+    number; none required (a value that is not finite is left out)."""
     return {
-        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()
+        "title": title,
+        "type": "object",
+        "properties": {
+            column: {"type": "string" if column in STRING_COLUMNS else "number"}
+            for column in columns
+        },
     }
 
 
-class _Channels:
-    """/scene, /metrics and (team mode) /network on one Foxglove context."""
+def live_columns(scenario) -> list[str]:
+    """The metrics.csv columns a run of ``scenario`` will have, known before it runs."""
+    from safetrack.sim.metrics import COLUMNS
 
-    def __init__(self, context, network: bool):
+    columns = list(COLUMNS)
+    if scenario.backend == "quadrotor":
+        from safetrack.sim.quadrotor import STEP_COLUMNS
+
+        columns += STEP_COLUMNS
+    return columns
+
+
+class _Channels:
+    """/scene, /metrics and (team mode, ``network_columns`` given) /network on one Foxglove
+    context."""
+
+    def __init__(self, context, metrics_columns, network_columns=None):
         foxglove, _ = _sdk()
         from foxglove.channels import SceneUpdateChannel
 
         self.scene = SceneUpdateChannel("/scene", context=context)
-        self.metrics = foxglove.Channel("/metrics", message_encoding="json", context=context)
+        self.metrics = foxglove.Channel(
+            "/metrics", schema=row_schema("safetrack.Metrics", metrics_columns), context=context
+        )
         self.network = (
-            foxglove.Channel("/network", message_encoding="json", context=context)
-            if network
+            foxglove.Channel(
+                "/network",
+                schema=row_schema("safetrack.Network", network_columns),
+                context=context,
+            )
+            if network_columns is not None
             else None
         )
 
@@ -216,37 +260,90 @@ class _Channels:
 
 def write_mcap(result, path: str | Path) -> Path:
     """``run.mcap`` of a finished run, written to a temporary name and renamed."""
-    from safetrack.io import atomic_path
-
     foxglove, _ = _sdk()
+    from foxglove.mcap import MCAPWriteOptions
+
+    from safetrack.io import atomic_path
+    from safetrack.sim.output import csv_columns
+
     path = Path(path)
+    network_columns = None
+    if result.network:
+        from safetrack.team.launch import NETWORK_COLUMNS
+
+        network_columns = csv_columns(result.network, NETWORK_COLUMNS)
     with atomic_path(path) as tmp:
         context = foxglove.Context()
-        with foxglove.open_mcap(str(tmp), allow_overwrite=True, context=context):
-            channels = _Channels(context, network=bool(result.network))
+        options = MCAPWriteOptions(profile=PROFILE)
+        with foxglove.open_mcap(
+            str(tmp), allow_overwrite=True, context=context, writer_options=options
+        ):
+            channels = _Channels(context, csv_columns(result.metrics), network_columns)
             for frame in frames(result):
                 channels.log(frame)
     return path
 
 
-def start_server(port: int, context):
-    """The Foxglove WebSocket server on 127.0.0.1:``port`` (0: a free port)."""
-    foxglove, _ = _sdk()
-    try:
-        return foxglove.start_server(host="127.0.0.1", port=port, context=context, name="safetrack")
-    except Exception as error:  # the SDK raises its own error types for a busy port
-        raise InputError(f"--port: cannot serve on 127.0.0.1:{port} ({error})") from None
+class Server:
+    """The Foxglove WebSocket server, reached at 127.0.0.1:``port`` (0: a free port)
+    through the bridge that also admits ``foxglove.websocket.v1`` clients; the SDK's own
+    server listens on a free loopback port behind it. ``listener``: the SDK's
+    ServerListener."""
+
+    def __init__(self, port: int, context, listener=None):
+        from safetrack.viz.ws_bridge import Bridge
+
+        foxglove, _ = _sdk()
+        self.sdk = foxglove.start_server(
+            host="127.0.0.1", port=0, context=context, name="safetrack", server_listener=listener
+        )
+        try:
+            self.bridge = Bridge(port, self.sdk.port)
+        except (OSError, OverflowError) as error:
+            self.sdk.stop()
+            raise InputError(f"--port: cannot serve on 127.0.0.1:{port} ({error})") from None
+        self.port = self.bridge.port
+        self.ws_url = f"ws://127.0.0.1:{self.port}"
+
+    def app_url(self) -> str:
+        """The Foxglove web app's address that opens this server as its data source."""
+        return "https://app.foxglove.dev?ds=foxglove-websocket&ds.url=" + quote(
+            self.ws_url, safe=""
+        )
+
+    def stop(self) -> None:
+        self.bridge.stop()
+        self.sdk.stop()
 
 
 class LiveView:
-    """A run streamed while it runs: start it, ``publish(frame)`` each step, ``close()``."""
+    """A run streamed while it runs: start it, ``wait_for_client()`` if wanted,
+    ``publish(frame)`` each step, ``close()``. ``metrics_columns``: :func:`live_columns`;
+    ``network_columns`` (team mode): network.csv's."""
 
-    def __init__(self, port: int = 8765, network: bool = False, say=print):
+    def __init__(self, port=8765, metrics_columns=None, network_columns=None, say=print):
         foxglove, _ = _sdk()
+        from foxglove.websocket import ServerListener
+
+        from safetrack.sim.metrics import COLUMNS
+
+        subscribed = self.subscribed = threading.Event()
+
+        class Subscribed(ServerListener):
+            def on_subscribe(self, client, channel) -> None:
+                subscribed.set()
+
         self.context = foxglove.Context()
-        self.server = start_server(port, self.context)
-        self.channels = _Channels(self.context, network)
-        say(f"live view: {self.server.app_url()} (ws://127.0.0.1:{self.server.port})")
+        self.channels = _Channels(self.context, metrics_columns or COLUMNS, network_columns)
+        self.server = Server(port, self.context, Subscribed())
+        say(f"live view: {self.server.app_url()} ({self.server.ws_url})")
+
+    def wait_for_client(self, say=print) -> None:
+        """Return once a client has subscribed to a channel (a client that subscribes to
+        none would be sent nothing); Ctrl-C raises KeyboardInterrupt here."""
+        say("live view: waiting for a Foxglove client to subscribe (Ctrl-C to stop)")
+        while not self.subscribed.wait(0.1):  # a timed wait lets Ctrl-C through
+            pass
 
     def publish(self, frame: Frame) -> None:
         self.channels.log(frame)
@@ -259,7 +356,10 @@ def replay(run_dir: str | Path, port: int = 8765, say=print, loops: int | None =
     """Replay ``run_dir/run.mcap`` over the WebSocket server at the scenario's pace, over
     and over (``loops`` times; None: until Ctrl-C); the messages are the recording's own
     bytes on channels with its schemas."""
-    from mcap.reader import make_reader
+    try:
+        from mcap.reader import make_reader
+    except ImportError:
+        raise InputError("view: needs mcap (pip install 'safetrack[viz]')") from None
 
     foxglove, _ = _sdk()
     path = Path(run_dir) / "run.mcap"
@@ -284,8 +384,8 @@ def replay(run_dir: str | Path, port: int = 8765, say=print, loops: int | None =
             else None,
             context=context,
         )
-    server = start_server(port, context)
-    say(f"replaying {path} at {server.app_url()} (ws://127.0.0.1:{server.port}; Ctrl-C to stop)")
+    server = Server(port, context)
+    say(f"replaying {path} at {server.app_url()} ({server.ws_url}; Ctrl-C to stop)")
     done = 0
     try:
         while loops is None or done < loops:
