@@ -11,7 +11,10 @@ import yaml
 from safetrack.cli import main
 from safetrack.config import builtin_scenarios
 
-BASE = yaml.safe_load(builtin_scenarios()["paper-n4m5"])
+BASE_TEXT = builtin_scenarios()["paper-n4m5"]
+BASE = yaml.safe_load(BASE_TEXT)
+SEED_LINE = BASE_TEXT.splitlines().index("seed: 0") + 1
+U_MAX_LINE = BASE_TEXT.splitlines().index("  u_max: 1.0") + 1
 
 
 def write(tmp_path, data, name="s.yaml"):
@@ -167,6 +170,22 @@ BAD = [
     ),
     ("gps-gate", mutate(("gps",), {"gate": 1.5}), "gps.gate: Input should be less than 1"),
     ("gps-gate-zero", mutate(("gps",), {"gate": 0.0}), "gps.gate: Input should be greater than 0"),
+    (
+        "duplicate-key",
+        BASE_TEXT + "seed: 4\n",
+        f"seed: duplicate key (line {len(BASE_TEXT.splitlines()) + 1}; first at line {SEED_LINE})",
+    ),
+    (
+        "duplicate-nested-key",
+        BASE_TEXT.replace("  u_max: 1.0\n", "  u_max: 1.0\n  u_max: 2.0\n", 1),
+        f"robots.u_max: duplicate key (line {U_MAX_LINE + 1}; first at line {U_MAX_LINE})",
+    ),
+    (
+        "duplicate-key-in-a-list",
+        BASE_TEXT + "failures: [{robot: 0, step: 1, step: 2}]\n",
+        f"failures.0.step: duplicate key (line {len(BASE_TEXT.splitlines()) + 1}; first at line",
+    ),
+    ("too-deep", "[" * 5000, "not valid YAML (nested too deeply)"),
 ]
 
 

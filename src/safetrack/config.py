@@ -638,12 +638,88 @@ def read_scenario_data(source: str | Path) -> tuple[dict, str]:
         except OSError as error:
             raise InputError(f"{where}: cannot read ({error.strerror})") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=yaml_loader())
+    except DuplicateKeyError as error:
+        raise InputError(f"{where}: {error}") from None
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         line = f" (line {mark.line + 1})" if mark is not None else ""
         raise InputError(f"{where}: not valid YAML{line}") from None
+    except RecursionError:  # the YAML parser recurses once per level of nesting
+        raise InputError(f"{where}: not valid YAML (nested too deeply)") from None
     return data, where
+
+
+class DuplicateKeyError(ValueError):
+    """A mapping of a YAML file names a key twice (a plain YAML load keeps the last)."""
+
+
+_YAML_LOADER = None
+
+
+def yaml_loader() -> type:
+    """yaml.SafeLoader, refusing a key given twice in one mapping (DuplicateKeyError
+    naming the key's path and both lines); everything else loads as yaml.safe_load does.
+    Built on first use: importing the configuration does not import yaml."""
+    global _YAML_LOADER
+    if _YAML_LOADER is None:
+        import yaml
+
+        class UniqueKeyLoader(yaml.SafeLoader):
+            def construct_document(self, node):
+                # The keys are checked on the composed tree, before anything is built:
+                # building a mapping first flattens the merge keys (<<) of every mapping it
+                # merges, in place, so a check at that time would count a merged key and
+                # the key that overrides it as a duplicate.
+                _check_unique_keys(self, node)
+                return super().construct_document(node)
+
+        _YAML_LOADER = UniqueKeyLoader
+    return _YAML_LOADER
+
+
+def _check_unique_keys(loader: Any, root: Any) -> None:
+    import yaml
+
+    merge = "tag:yaml.org,2002:merge"
+    visited: set[int] = set()  # an alias shares its anchor's node; anchors may recurse
+    todo = [(root, ())]
+    while todo:
+        node, path = todo.pop()
+        if id(node) in visited:
+            continue
+        visited.add(id(node))
+        children = []
+        if isinstance(node, yaml.MappingNode):
+            first_line: dict = {}
+            for key_node, value_node in node.value:
+                if key_node.tag == merge:  # the merged mappings' keys are checked in place
+                    children.append((value_node, path))
+                    continue
+                key = "?"  # a complex key (a mapping or list): compared by nothing
+                if isinstance(key_node, yaml.ScalarNode):  # a scalar's value is hashable
+                    key = loader.construct_object(key_node)
+                    line = key_node.start_mark.line + 1
+                    if key in first_line:
+                        raise DuplicateKeyError(
+                            f"{_key_path((*path, key))}: duplicate key (line {line}; first "
+                            f"at line {first_line[key]})"
+                        )
+                    first_line[key] = line
+                children.append((value_node, (*path, key)))
+        elif isinstance(node, yaml.SequenceNode):
+            children = [(item, (*path, k)) for k, item in enumerate(node.value)]
+        todo.extend(reversed(children))  # depth first, in the file's order
+
+
+def _key_path(path: tuple) -> str:
+    """A dotted key path as the schema errors print one; an unusual key quoted."""
+    import re
+
+    return ".".join(
+        part if isinstance(part, str) and re.fullmatch(r"[A-Za-z0-9_-]+", part) else repr(part)
+        for part in path
+    )
 
 
 # Command-line overrides that set a field inside a block: name -> (block, field).
