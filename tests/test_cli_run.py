@@ -10,6 +10,7 @@ import yaml
 
 from safetrack.cli import main
 from safetrack.config import builtin_scenarios
+from safetrack.sim.metrics import TIMING_COLUMNS
 
 BASE_TEXT = builtin_scenarios()["paper-n4m5"]
 BASE = yaml.safe_load(BASE_TEXT)
@@ -203,3 +204,40 @@ def test_bad_scenario_is_one_line_exit_2_nothing_written(capsys, tmp_path, case,
 def test_missing_scenario_file(capsys, tmp_path):
     assert main(["run", str(tmp_path / "nope.yaml"), "--out", str(tmp_path / "o")]) == 2
     assert "no such file or built-in scenario" in capsys.readouterr().err
+
+
+def test_run_warns_once_that_it_ignores_team_blocks(capsys, tmp_path):
+    """`run` ignores team:, network: and failures:; a scenario that sets them gets one
+    warning line naming them, and the same results as without them."""
+    team = {
+        **BASE,
+        "team": {"transport": "zenoh"},
+        "network": {"loss": 0.2},
+        "failures": [{"robot": 1, "step": 2}],
+    }
+    at_defaults = {**BASE, "team": {"transport": "memory"}, "network": {}, "failures": []}
+    outs = {}
+    for name, data in (("plain", BASE), ("team", team), ("defaults", at_defaults)):
+        outs[name] = tmp_path / name
+        path = write(tmp_path, data, f"{name}.yaml")
+        args = ["run", str(path), "--steps", "2", "--out", str(outs[name]), "--no-animation"]
+        assert main([*args, "--quiet"]) == 0
+        err = capsys.readouterr().err
+        if name == "team":
+            assert err.count("\n") == 1, err
+            assert "warning: run ignores the scenario's team:, network:, failures:" in err
+            assert "`safetrack team` runs them" in err
+        else:
+            assert err == ""
+    plain = np.load(outs["plain"] / "trajectory.npz")
+    for name in ("team", "defaults"):
+        data = np.load(outs[name] / "trajectory.npz")
+        assert sorted(data) == sorted(plain)
+        for key in plain:
+            np.testing.assert_array_equal(data[key], plain[key], err_msg=key)
+        rows = list(csv.DictReader((outs[name] / "metrics.csv").open()))
+        plain_rows = list(csv.DictReader((outs["plain"] / "metrics.csv").open()))
+        for row, plain_row in zip(rows, plain_rows, strict=True):
+            for key in TIMING_COLUMNS:
+                del row[key], plain_row[key]
+            assert row == plain_row

@@ -78,6 +78,18 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(
         args.scenario, seed=args.seed, steps=args.steps, planner=args.planner, backend=args.backend
     )
+    # `run` has no flag for these blocks: one that differs from its default was set in the
+    # file, for team mode.
+    ignored = [
+        f"{block}:"
+        for block in ("team", "network", "failures")
+        if getattr(scenario, block) != type(scenario).model_fields[block].get_default()
+    ]
+    if ignored:
+        _stderr(
+            f"safetrack: warning: run ignores the scenario's {', '.join(ignored)} (team mode's "
+            f"blocks); `safetrack team` runs them"
+        )
     return _simulate(scenario, run_scenario, args)
 
 
