@@ -6,6 +6,7 @@ The public API in a few names::
     from safetrack import load_problem, get_planner
     problem = load_problem("examples/plan-n4m4.json")
     result = get_planner(problem.planner).plan(problem, rng)
+    run = load_run("results/paper-n4m5")  # a finished run's folder, as the loop returned it
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -23,6 +24,7 @@ _LAZY = {
     "PlanningProblem": "safetrack.planning",
     "get_planner": "safetrack.planning",
     "load_problem": "safetrack.planning",
+    "load_run": "safetrack.sim.load",
 }
 
 
@@ -34,4 +36,12 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'safetrack' has no attribute {name!r}")
 
 
-__all__ = ["Belief", "PlanResult", "PlanningProblem", "get_planner", "load_problem", "__version__"]
+__all__ = [
+    "Belief",
+    "PlanResult",
+    "PlanningProblem",
+    "get_planner",
+    "load_problem",
+    "load_run",
+    "__version__",
+]

@@ -155,6 +155,23 @@ def _stderr(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
+def _plot(args: argparse.Namespace) -> int:
+    from safetrack.sim.load import load_run
+    from safetrack.sim.output import write_figures
+
+    result = load_run(args.run_dir)  # the whole folder checked before anything is drawn
+    out = Path(args.run_dir)
+    written = write_figures(result, out)
+    if not args.no_animation:
+        from safetrack.viz.animation import animate_map
+
+        animate_map(result, out / "animation.gif")
+        written.append(out / "animation.gif")
+    if not args.quiet:
+        print(f"{out}/: redrew {', '.join(str(path.relative_to(out)) for path in written)}")
+    return 0
+
+
 def _view(args: argparse.Namespace) -> int:
     from safetrack.viz.foxglove import replay
 
@@ -359,6 +376,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true", help="small sizes, few repeats")
     bench.add_argument("--out", metavar="JSON", help="also write the rows to this file")
     bench.set_defaults(handler=_bench)
+
+    plot = commands.add_parser(
+        "plot",
+        help="redraw a finished run's figures from its files",
+        description="Read RUN_DIR (what `run` or `team` wrote: summary.json, metrics.csv, "
+        "trajectory.npz, network.csv) and draw figures/*.png and animation.gif again.",
+    )
+    plot.add_argument("run_dir", metavar="RUN_DIR", help="a run's output folder")
+    plot.add_argument("--no-animation", action="store_true", help="skip animation.gif")
+    plot.add_argument("--quiet", action="store_true", help="no line listing the files")
+    plot.set_defaults(handler=_plot)
 
     view = commands.add_parser(
         "view",

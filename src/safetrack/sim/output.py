@@ -1,6 +1,7 @@
 """Writing a run to its folder (reference 4): metrics.csv, trajectory.npz,
 figures/, animation.gif and, last, summary.json. Every file is written to a temporary
-name and renamed when complete, so an interrupted run leaves nothing that looks finished."""
+name and renamed when complete, so an interrupted run leaves nothing that looks finished.
+:mod:`safetrack.sim.load` reads a folder back."""
 
 from __future__ import annotations
 
@@ -113,11 +114,32 @@ def metrics_csv(rows: list[dict], known: tuple[str, ...] = COLUMNS) -> str:
     return buffer.getvalue()
 
 
+def write_figures(result: RunResult, out: str | Path) -> list[Path]:
+    """A run's figures/ (network.png for a team run, fig2.png, map.png, view3d.png for the
+    quadrotor backend); returns the files written."""
+    from safetrack.viz.plots import plot_fig2, plot_map
+
+    figures = Path(out) / "figures"
+    written = []
+    if result.network:
+        from safetrack.viz.plots import plot_network
+
+        plot_network(result, figures / "network.png")
+        written.append(figures / "network.png")
+    plot_fig2(result, figures / "fig2.png")
+    plot_map(result, figures / "map.png")
+    written += [figures / "fig2.png", figures / "map.png"]
+    if "positions_3d" in result.backend_metrics:
+        from safetrack.viz.plots import plot_3d
+
+        plot_3d(result, figures / "view3d.png")
+        written.append(figures / "view3d.png")
+    return written
+
+
 def write_run(
     result: RunResult, out: str | Path, animation: bool = True, mcap: bool = False
 ) -> Path:
-    from safetrack.viz.plots import plot_fig2, plot_map
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "metrics.csv", metrics_csv(result.metrics))
@@ -143,16 +165,9 @@ def write_run(
             )
     if result.network:
         from safetrack.team.launch import NETWORK_COLUMNS
-        from safetrack.viz.plots import plot_network
 
         write_text(out / "network.csv", metrics_csv(result.network, NETWORK_COLUMNS))
-        plot_network(result, out / "figures" / "network.png")
-    plot_fig2(result, out / "figures" / "fig2.png")
-    plot_map(result, out / "figures" / "map.png")
-    if "positions_3d" in result.backend_metrics:
-        from safetrack.viz.plots import plot_3d
-
-        plot_3d(result, out / "figures" / "view3d.png")
+    write_figures(result, out)
     if mcap:
         from safetrack.viz.foxglove import write_mcap
 
