@@ -17,6 +17,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Discriminator,
@@ -28,12 +29,19 @@ from pydantic import (
 )
 
 from safetrack.errors import InputError
-from safetrack.registry import PLANNERS
+from safetrack.registry import check as check_kind
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
 
-SensorName = Literal["relative", "range_bearing", "range_only", "bearing_only"]
+
+def _kind_of(kind: str) -> AfterValidator:
+    """A name of a built-in or a plugin's ``kind`` of part (see safetrack.registry)."""
+    return AfterValidator(lambda name: check_kind(kind, name))
+
+
+SensorName = Annotated[str, _kind_of("sensor")]  # relative, range_bearing, ... or a plugin's
+MotionName = Annotated[str, _kind_of("motion")]  # random_walk, constant_velocity or a plugin's
 
 
 class Strict(BaseModel):
@@ -68,7 +76,7 @@ class ModelConfig(Strict):
 
     robot_process_std: PositiveFloat = 0.1  # m per step (q_r)
     target_process_std: PositiveFloat = 0.5  # m per step (q_t); acceleration intensity for CV
-    target_model: Literal["random_walk", "constant_velocity"] = "random_walk"
+    target_model: MotionName = "random_walk"
     gps_std: PositiveFloat = 1.0  # m
     relative: RelativeNoise = RelativeNoise()
     range_bearing: RangeBearingNoise = RangeBearingNoise()
@@ -110,7 +118,7 @@ class WeightsConfig(Strict):
 
 
 class PlannerConfig(Strict):
-    kind: str = "greedy"
+    kind: Annotated[str, _kind_of("planner")] = "greedy"
     candidates: CandidatesConfig = CandidatesConfig()
     weights: WeightsConfig = WeightsConfig()
     # The largest joint search `exhaustive` accepts (|U|^N objective evaluations).
@@ -118,13 +126,6 @@ class PlannerConfig(Strict):
     # The NLP baselines (`nlp`, `nlp-bounded`): solver and initial guess.
     solver: Literal["snopt", "ipopt"] = "snopt"
     initial_guess: Literal["zero", "greedy"] = "zero"
-
-    @field_validator("kind")
-    @classmethod
-    def _known_planner(cls, kind: str) -> str:
-        if kind not in PLANNERS:
-            raise ValueError(f"unknown planner {kind!r}; known: {', '.join(PLANNERS)}")
-        return kind
 
 
 # ---------------------------------------------------------------------------------------

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from safetrack.config import ModelConfig
+from safetrack.errors import InputError
+from safetrack.registry import SENSORS, load, say_error, source
 
 
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
@@ -213,7 +215,11 @@ class RangeBearing(PairSensor):
 
 
 def make_pair_sensor(name: str, model: ModelConfig) -> PairSensor:
-    """The pair sensor called ``name``, its noise parameters taken from ``model``."""
+    """The pair sensor called ``name``, its noise parameters taken from ``model``; a name
+    that is not built in is a plugin's (reference 4.1): its entry point names a factory,
+    ``factory(model) -> PairSensor``, whose sensor :func:`check_sensor` checks."""
+    if name not in SENSORS:
+        return _plugin_sensor(name, model)
     if name == "relative":
         return Relative(model.relative.std0, model.relative.alpha)
     rb = model.range_bearing
@@ -226,3 +232,82 @@ def make_pair_sensor(name: str, model: ModelConfig) -> PairSensor:
         use_range=name in ("range_bearing", "range_only"),
         use_bearing=name in ("range_bearing", "bearing_only"),
     )
+
+
+def _plugin_sensor(name: str, model: ModelConfig) -> PairSensor:
+    try:
+        factory = load("sensor", name)
+    except ValueError as error:
+        raise InputError(str(error)) from None
+    where = f"sensor {name!r} ({source('sensor', name)})"
+    try:
+        sensor = factory(model)
+    except Exception as error:  # its signature or its code: the plugin's to fix
+        raise InputError(f"{where}: factory(model) failed: {say_error(error)}") from None
+    if not isinstance(sensor, PairSensor):
+        raise InputError(f"{where}: its factory returned {type(sensor).__name__}, not a PairSensor")
+    problem = check_sensor(sensor)
+    if problem:
+        raise InputError(f"{where}: {problem}")
+    return sensor
+
+
+# Offsets a sensor is checked at: no two the same distance, none zero, none on an axis.
+_PROBE = np.array([[3.0, 4.0], [-2.0, 0.5], [0.7, -6.0]])
+
+
+def check_sensor(sensor: PairSensor) -> str | None:
+    """What breaks the PairSensor contract at a few offsets, or None: shapes, finite
+    values, positive variances, information = H^T R^-1 H, symmetric, the same for -Delta,
+    and what ``linear``, ``isotropic`` and ``position_independent`` promise."""
+    dim, angular = getattr(sensor, "dim", None), getattr(sensor, "angular", None)
+    if not isinstance(dim, int) or dim < 1:
+        return f"dim must be a positive int, got {dim!r}"
+    if not isinstance(angular, tuple) or len(angular) != dim:
+        return f"angular must be a tuple of {dim} bools, got {angular!r}"
+    delta = _PROBE
+    try:
+        parts = {
+            "h": np.asarray(sensor.h(delta), dtype=float),
+            "jacobian": np.asarray(sensor.jacobian(delta), dtype=float),
+            "noise_variances": np.asarray(sensor.noise_variances(delta), dtype=float),
+            "information": np.asarray(sensor.information(delta), dtype=float),
+            "information(-delta)": np.asarray(sensor.information(-delta), dtype=float),
+        }
+    except Exception as error:
+        return f"fails on offsets {delta.tolist()}: {say_error(error)}"
+    k = len(delta)
+    shapes = {
+        "h": (k, dim),
+        "jacobian": (k, dim, 2),
+        "noise_variances": (k, dim),
+        "information": (k, 2, 2),
+        "information(-delta)": (k, 2, 2),
+    }
+    for part, shape in shapes.items():
+        if parts[part].shape != shape:
+            return f"{part} of {k} offsets has shape {parts[part].shape}, not {shape}"
+        if not np.all(np.isfinite(parts[part])):
+            return f"{part} is not finite at offsets {delta.tolist()}"
+    J, var, info = parts["jacobian"], parts["noise_variances"], parts["information"]
+    if not np.all(var > 0):
+        return "noise_variances must be positive"
+    close = lambda a, b: np.allclose(a, b, rtol=1e-6, atol=1e-12 * np.abs(b).max())  # noqa: E731
+    if not close(info, np.einsum("kmi,km,kmj->kij", J, 1.0 / var, J)):
+        return "information is not H^T R^-1 H (jacobian, noise_variances)"
+    if not close(parts["information(-delta)"], info):
+        return "information(-delta) differs from information(delta)"
+    if sensor.linear and not (
+        close(J, np.broadcast_to(J[:1], J.shape))
+        and close(
+            parts["h"][1:] - parts["h"][:1], np.einsum("mi,ki->km", J[0], delta[1:] - delta[:1])
+        )
+    ):
+        return "linear, but h is not linear in the offset with one jacobian"
+    if sensor.isotropic:
+        weight = np.asarray(sensor.weight(np.sum(delta**2, axis=-1)), dtype=float)
+        if weight.shape != (k,) or not close(info, weight[:, None, None] * np.eye(2)):
+            return "isotropic, but information is not weight(d^2) I2"
+    if sensor.position_independent and not close(info, np.broadcast_to(info[:1], info.shape)):
+        return "position_independent, but information depends on the offset"
+    return None
