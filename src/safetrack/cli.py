@@ -106,6 +106,18 @@ def _run(args: argparse.Namespace) -> int:
         args.scenario, seed=args.seed, steps=args.steps, planner=args.planner, backend=args.backend
     )
     _simulation_extras(scenario, args)
+    # `run` has no flag for these blocks: one that differs from its default was set in the
+    # file, for team mode.
+    ignored = [
+        f"{block}:"
+        for block in ("team", "network", "failures")
+        if getattr(scenario, block) != type(scenario).model_fields[block].get_default()
+    ]
+    if ignored:
+        _stderr(
+            f"safetrack: warning: run ignores the scenario's {', '.join(ignored)} (team mode's "
+            f"blocks); `safetrack team` runs them"
+        )
     return _simulate(scenario, run_scenario, args)
 
 
@@ -237,6 +249,23 @@ def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
 
 def _stderr(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from safetrack.sim.load import load_run
+    from safetrack.sim.output import write_figures
+
+    result = load_run(args.run_dir)  # the whole folder checked before anything is drawn
+    out = Path(args.run_dir)
+    written = write_figures(result, out)
+    if not args.no_animation:
+        from safetrack.viz.animation import animate_map
+
+        animate_map(result, out / "animation.gif")
+        written.append(out / "animation.gif")
+    if not args.quiet:
+        print(f"{out}/: redrew {', '.join(str(path.relative_to(out)) for path in written)}")
+    return 0
 
 
 def _view(args: argparse.Namespace) -> int:
@@ -498,6 +527,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true", help="small sizes, few repeats")
     bench.add_argument("--out", metavar="JSON", help="also write the rows to this file")
     bench.set_defaults(handler=_bench)
+
+    plot = commands.add_parser(
+        "plot",
+        help="redraw a finished run's figures from its files",
+        description="Read RUN_DIR (what `run` or `team` wrote: summary.json, metrics.csv, "
+        "trajectory.npz, network.csv) and draw figures/*.png and animation.gif again.",
+    )
+    plot.add_argument("run_dir", metavar="RUN_DIR", help="a run's output folder")
+    plot.add_argument("--no-animation", action="store_true", help="skip animation.gif")
+    plot.add_argument("--quiet", action="store_true", help="no line listing the files")
+    plot.set_defaults(handler=_plot)
 
     view = commands.add_parser(
         "view",

@@ -17,6 +17,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Discriminator,
@@ -28,12 +29,19 @@ from pydantic import (
 )
 
 from safetrack.errors import InputError
-from safetrack.registry import PLANNERS
+from safetrack.registry import check as check_kind
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
 
-SensorName = Literal["relative", "range_bearing", "range_only", "bearing_only"]
+
+def _kind_of(kind: str) -> AfterValidator:
+    """A name of a built-in or a plugin's ``kind`` of part (see safetrack.registry)."""
+    return AfterValidator(lambda name: check_kind(kind, name))
+
+
+SensorName = Annotated[str, _kind_of("sensor")]  # relative, range_bearing, ... or a plugin's
+MotionName = Annotated[str, _kind_of("motion")]  # random_walk, constant_velocity or a plugin's
 
 
 class Strict(BaseModel):
@@ -68,7 +76,7 @@ class ModelConfig(Strict):
 
     robot_process_std: PositiveFloat = 0.1  # m per step (q_r)
     target_process_std: PositiveFloat = 0.5  # m per step (q_t); acceleration intensity for CV
-    target_model: Literal["random_walk", "constant_velocity"] = "random_walk"
+    target_model: MotionName = "random_walk"
     gps_std: PositiveFloat = 1.0  # m
     relative: RelativeNoise = RelativeNoise()
     range_bearing: RangeBearingNoise = RangeBearingNoise()
@@ -110,7 +118,7 @@ class WeightsConfig(Strict):
 
 
 class PlannerConfig(Strict):
-    kind: str = "greedy"
+    kind: Annotated[str, _kind_of("planner")] = "greedy"
     candidates: CandidatesConfig = CandidatesConfig()
     weights: WeightsConfig = WeightsConfig()
     # The largest joint search `exhaustive` accepts (|U|^N objective evaluations).
@@ -118,13 +126,6 @@ class PlannerConfig(Strict):
     # The NLP baselines (`nlp`, `nlp-bounded`): solver and initial guess.
     solver: Literal["snopt", "ipopt"] = "snopt"
     initial_guess: Literal["zero", "greedy"] = "zero"
-
-    @field_validator("kind")
-    @classmethod
-    def _known_planner(cls, kind: str) -> str:
-        if kind not in PLANNERS:
-            raise ValueError(f"unknown planner {kind!r}; known: {', '.join(PLANNERS)}")
-        return kind
 
 
 # ---------------------------------------------------------------------------------------
@@ -638,12 +639,88 @@ def read_scenario_data(source: str | Path) -> tuple[dict, str]:
         except OSError as error:
             raise InputError(f"{where}: cannot read ({error.strerror})") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=yaml_loader())
+    except DuplicateKeyError as error:
+        raise InputError(f"{where}: {error}") from None
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         line = f" (line {mark.line + 1})" if mark is not None else ""
         raise InputError(f"{where}: not valid YAML{line}") from None
+    except RecursionError:  # the YAML parser recurses once per level of nesting
+        raise InputError(f"{where}: not valid YAML (nested too deeply)") from None
     return data, where
+
+
+class DuplicateKeyError(ValueError):
+    """A mapping of a YAML file names a key twice (a plain YAML load keeps the last)."""
+
+
+_YAML_LOADER = None
+
+
+def yaml_loader() -> type:
+    """yaml.SafeLoader, refusing a key given twice in one mapping (DuplicateKeyError
+    naming the key's path and both lines); everything else loads as yaml.safe_load does.
+    Built on first use: importing the configuration does not import yaml."""
+    global _YAML_LOADER
+    if _YAML_LOADER is None:
+        import yaml
+
+        class UniqueKeyLoader(yaml.SafeLoader):
+            def construct_document(self, node):
+                # The keys are checked on the composed tree, before anything is built:
+                # building a mapping first flattens the merge keys (<<) of every mapping it
+                # merges, in place, so a check at that time would count a merged key and
+                # the key that overrides it as a duplicate.
+                _check_unique_keys(self, node)
+                return super().construct_document(node)
+
+        _YAML_LOADER = UniqueKeyLoader
+    return _YAML_LOADER
+
+
+def _check_unique_keys(loader: Any, root: Any) -> None:
+    import yaml
+
+    merge = "tag:yaml.org,2002:merge"
+    visited: set[int] = set()  # an alias shares its anchor's node; anchors may recurse
+    todo = [(root, ())]
+    while todo:
+        node, path = todo.pop()
+        if id(node) in visited:
+            continue
+        visited.add(id(node))
+        children = []
+        if isinstance(node, yaml.MappingNode):
+            first_line: dict = {}
+            for key_node, value_node in node.value:
+                if key_node.tag == merge:  # the merged mappings' keys are checked in place
+                    children.append((value_node, path))
+                    continue
+                key = "?"  # a complex key (a mapping or list): compared by nothing
+                if isinstance(key_node, yaml.ScalarNode):  # a scalar's value is hashable
+                    key = loader.construct_object(key_node)
+                    line = key_node.start_mark.line + 1
+                    if key in first_line:
+                        raise DuplicateKeyError(
+                            f"{_key_path((*path, key))}: duplicate key (line {line}; first "
+                            f"at line {first_line[key]})"
+                        )
+                    first_line[key] = line
+                children.append((value_node, (*path, key)))
+        elif isinstance(node, yaml.SequenceNode):
+            children = [(item, (*path, k)) for k, item in enumerate(node.value)]
+        todo.extend(reversed(children))  # depth first, in the file's order
+
+
+def _key_path(path: tuple) -> str:
+    """A dotted key path as the schema errors print one; an unusual key quoted."""
+    import re
+
+    return ".".join(
+        part if isinstance(part, str) and re.fullmatch(r"[A-Za-z0-9_-]+", part) else repr(part)
+        for part in path
+    )
 
 
 # Command-line overrides that set a field inside a block: name -> (block, field).
