@@ -18,8 +18,9 @@ test: $(PY)
 	$(PY) -m pytest -q
 
 lint: $(PY)
-	$(VENV)/bin/ruff check src tests
-	$(VENV)/bin/ruff format --check src tests
+	$(PIP) 'ruff>=0.5'
+	$(VENV)/bin/ruff check src tests examples
+	$(VENV)/bin/ruff format --check src tests examples
 
 # Mutation testing of the core modules ([tool.mutmut] in pyproject.toml); not in CI: it
 # takes a while. `mutmut results` lists the survivors, `mutmut show NAME` one of them.
