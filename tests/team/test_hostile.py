@@ -345,6 +345,10 @@ def test_every_robot_lost_ends_the_run_with_the_steps_done(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps"] == 3 and summary["team"]["ended"] == "all robots lost at step 4"
     assert len((out / "metrics.csv").read_text().splitlines()) == 1 + 4
+    import safetrack
+
+    again = safetrack.load_run(out)  # and it reads back, to be drawn again
+    assert again.team["ended"] == "all robots lost at step 4" and len(again.metrics) == 4
 
 
 def test_unframe_refuses_a_payload_shorter_than_its_number():

@@ -284,7 +284,8 @@ def _team(
             isinstance(fault.get(key), int) and not isinstance(fault.get(key), bool)
             for key in ("robot", "step")
         )
-        if not ok or not (0 <= fault["robot"] < n and 0 <= fault["step"] <= steps):
+        # (a run that lost every robot ends at the step that found none: one past its last)
+        if not ok or not (0 <= fault["robot"] < n and 0 <= fault["step"] <= steps + 1):
             raise InputError(
                 f"{where}.faults.{k}: must name a robot of the team and a step of the run"
             )
@@ -297,6 +298,20 @@ def _team(
     }
     if "consensus_novel" in block:
         team["consensus_novel"] = block["consensus_novel"]
+    counts = lambda v: isinstance(v, dict) and all(  # noqa: E731
+        isinstance(k, str) and isinstance(c, int) and not isinstance(c, bool) and c >= 0
+        for k, c in v.items()
+    )
+    for key, valid in (
+        ("rejected_by_robots", counts),
+        ("rejected_by_world", counts),
+        ("inputs_clipped", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0),
+        ("ended", lambda v: v is None or isinstance(v, str)),
+    ):
+        if key in block:
+            if not valid(block[key]):
+                raise InputError(f"{where}.{key}: not what a team run writes there")
+            team[key] = block[key]
     return team
 
 
