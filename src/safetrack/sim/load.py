@@ -49,6 +49,13 @@ def load_run(folder: str | Path) -> RunResult:
     summary = _read_summary(folder / "summary.json", folder)
     scenario = validate(Scenario, summary["scenario"], f"{folder / 'summary.json'}: scenario")
     steps = scenario.steps
+    done = summary.get("steps")
+    team_block = summary.get("team")
+    if isinstance(team_block, dict) and team_block.get("ended") is not None:
+        # a team run that lost every robot wrote the steps it did, fewer than its scenario's
+        if not (isinstance(done, int) and not isinstance(done, bool) and 0 <= done < steps):
+            raise InputError(f"{folder / 'summary.json'}: steps: must count the steps done")
+        steps = done
     n = position_count(scenario.robots.initial)
     m = position_count(scenario.targets.initial)
     d = _target_dim(scenario)
