@@ -305,14 +305,10 @@ def _team(
     }
     if "consensus_novel" in block:
         team["consensus_novel"] = block["consensus_novel"]
-    counts = lambda v: isinstance(v, dict) and all(  # noqa: E731
-        isinstance(k, str) and isinstance(c, int) and not isinstance(c, bool) and c >= 0
-        for k, c in v.items()
-    )
     for key, valid in (
-        ("rejected_by_robots", counts),
-        ("rejected_by_world", counts),
-        ("inputs_clipped", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0),
+        ("rejected_by_robots", _counts),
+        ("rejected_by_world", _counts),
+        ("inputs_clipped", _count),
         ("ended", lambda v: v is None or isinstance(v, str)),
     ):
         if key in block:
@@ -320,6 +316,17 @@ def _team(
                 raise InputError(f"{where}.{key}: not what a team run writes there")
             team[key] = block[key]
     return team
+
+
+def _count(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _counts(value) -> bool:
+    """A map of reason -> count, as summary.json's rejection counts are."""
+    return isinstance(value, dict) and all(
+        isinstance(k, str) and _count(c) for k, c in value.items()
+    )
 
 
 def _one_line(error: BaseException) -> str:
