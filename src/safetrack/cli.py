@@ -225,6 +225,16 @@ def _simulate(scenario, simulate, args: argparse.Namespace) -> int:
     ended = result.team.get("ended")
     if ended is not None:  # the run stopped early, cleanly: its steps done are written
         _stderr(f"safetrack: {ended}; wrote the {len(result.metrics) - 1} steps done")
+    dropped = {
+        who: sum(result.team.get(f"rejected_by_{who}", {}).values()) for who in ("robots", "world")
+    }
+    clipped = result.team.get("inputs_clipped", 0)
+    if any(dropped.values()) or clipped:  # someone sent what the team could not use
+        _stderr(
+            f"safetrack: warning: the robots dropped {dropped['robots']} records and the world "
+            f"{dropped['world']} answers that failed their checks, and {clipped} inputs were "
+            "clipped to u_max (network.csv, summary.json)"
+        )
     if not args.quiet:
         summary = json.loads((out / "summary.json").read_text())
         print(

@@ -315,6 +315,18 @@ def test_the_world_clips_inputs_and_drops_answers_that_do_not_fit():
     assert result.team["inputs_clipped"] == 5
 
 
+def test_team_warns_when_it_dropped_or_clipped_anything(tmp_path, capsys, monkeypatch):
+    from safetrack.cli import main
+    from safetrack.team import transport
+
+    monkeypatch.setattr(transport, "MemoryTransport", Lying)
+    out = tmp_path / "out"
+    assert main(["team", "paper-n4m5", "--steps", "3", "--out", str(out), "--quiet"]) == 0
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("safetrack: warning: the robots dropped 0 records and the world ")
+    assert line.endswith("3 inputs were clipped to u_max (network.csv, summary.json)")
+
+
 def test_an_honest_team_drops_and_clips_nothing(flood_run, consensus_run):
     for scenario in (
         load_scenario("paper-n5m5", steps=4, loss=0.2),
