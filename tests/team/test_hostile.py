@@ -90,6 +90,7 @@ def test_records_nest_one_level_and_only_the_kinds_their_field_holds():
         ({"data": np.full(10, np.nan).tobytes()}, "finite"),
         ({"index": np.array([10**6], "<u4").tobytes(), "data": b"\x00" * 8}, "outside"),
         ({"shape": [3, 4]}, "not \\(..., n, n\\)"),
+        ({"shape": [0, 1 << 22, 1 << 22], "data": b""}, "side must be at most"),  # no entries
     ],
 )
 def test_an_array_is_checked_against_its_bytes_before_anything_is_allocated(change, message):
@@ -97,6 +98,18 @@ def test_an_array_is_checked_against_its_bytes_before_anything_is_allocated(chan
     data["prior_robots"] = {**data["prior_robots"], **change}
     with pytest.raises(MessageError, match=message):
         decode(pack(data))
+
+
+def test_sparse_arrays_cannot_make_a_small_payload_large():
+    """An indexed array's bytes say nothing of its size: a payload's arrays share one
+    budget of doubles, so five empty 2048 x 2048 ones (a few hundred bytes) are refused."""
+    data = wire(consensus_record())
+    empty = {"dtype": "<f8", "shape": [2048, 2048], "symmetric": True, "index": b"", "data": b""}
+    record = {**data, "novel_robots": empty}
+    assert len(pack(record)) < 2000
+    decode(pack(wire(Round(7, "consensus", 1, [])) | {"inbox": [record] * 3}))  # within it
+    with pytest.raises(MessageError, match="hold more than"):
+        decode(pack(wire(Round(7, "consensus", 1, [])) | {"inbox": [record] * 5}))
 
 
 @settings(max_examples=300, deadline=None)
@@ -256,6 +269,14 @@ def test_an_inbox_drops_what_does_not_belong_and_answers_the_world_as_before(flo
     assert inbox.handle(frame(sent + 1, Stop("end of run"))) is None  # the world's own stop
 
 
+def test_an_event_out_of_turn_is_dropped_before_it_is_decoded(flood_run):
+    inbox = _Inbox(robot=2)
+    inbox.handle(frame(1, flood_run.briefing))
+    # 3 instead of 2: counted out of phase, never decoded (these bytes would not decode)
+    assert inbox.handle((3).to_bytes(8, "big") + b"\xc1" * 1000) == (0, [])
+    assert inbox.node.rejected == {"out of phase": 1}
+
+
 def test_a_briefing_for_another_robot_or_after_the_start_is_refused(flood_run):
     inbox = _Inbox(robot=2)
     assert inbox.handle(frame(1, dataclasses.replace(flood_run.briefing, robot=3))) == (0, [])
@@ -272,9 +293,12 @@ def test_a_relayed_record_that_does_not_fit_the_team_is_dropped_and_counted(floo
         dataclasses.replace(PACKET, origin=0, step=0, robot_ids=[0], robot_z=[[0.0, 0.0]]),
         dataclasses.replace(PACKET, origin=1, step=0, target_ids=[0, 0]),
         dataclasses.replace(PACKET, origin=3, step=0, u=[1.0, 2.0, 3.0]),
+        dataclasses.replace(PACKET, origin=3, step=0, u=[25.0, 0.0]),  # past u_max
+        dataclasses.replace(PACKET, origin=1, step=0, gps=[1e100, 0.0]),  # finite, absurd
+        dataclasses.replace(PACKET, origin=0, step=0, target_z=[[1e155, 0.0]]),
     ]
     node.handle(Round(0, "estimate", 1, bad))
-    assert node.rejected["bad record"] == 3 and node.packets.keys() == {2}
+    assert node.rejected["bad record"] == 6 and node.packets.keys() == {2}
 
 
 # -- the world: answers it cannot trust are dropped or clipped ----------------------------

@@ -299,3 +299,33 @@ def test_two_robots_killed_at_once_are_both_noticed():
     result = run_team(scenario, progress=kill_two, transport=transport)
     assert sorted(f["robot"] for f in result.team["faults"]) == [3, 4]
     assert [row["live_robots"] for row in result.network][-1] == 3
+
+
+def test_a_token_held_in_a_dead_robot_s_name_does_not_hide_its_death():
+    """An insider holding ``alive/robot/3`` (Zenoh merges tokens of one key) keeps robot
+    3's token alive after its process is killed: the world knows whom it killed and tells
+    the survivors itself."""
+    data = SCENARIO.model_dump(mode="json")
+    data["failures"] = [{"robot": 3, "step": 3}]
+    scenario = type(SCENARIO).model_validate(data)
+    memory = run_team(scenario)
+    transport = ZenohTransport(step_timeout=2.0)
+    shadow = []
+
+    def hold(t):
+        if t == 1:
+            config = session_config(
+                connect=[transport.endpoint], mode="client", credentials=transport.credentials
+            )
+            session = zenoh.open(config)
+            token = session.liveliness().declare_token(f"{transport.prefix}/alive/robot/3")
+            shadow.extend([session, token])
+
+    try:
+        result = run_team(scenario, progress=hold, transport=transport)
+    finally:
+        if shadow:
+            shadow[0].close()
+    (fault,) = result.team["faults"]
+    assert fault["robot"] == 3 and fault["kind"] == "killed"
+    assert numeric(result.metrics) == numeric(memory.metrics)

@@ -17,6 +17,11 @@ from safetrack.safety.cbf import ConnectivityMode, QPStatus
 from safetrack.team.messages import Action, Broadcast, Choice, Consensus, Packet, Report, Turn
 from safetrack.team.protocol import RecordError
 
+# A position, fix or reading whose magnitude is beyond this (m, or rad) is no reading of
+# this world: it would swamp a belief though finite.
+MAX_COORDINATE = 1e6
+# An input longer than u_max by more than this fraction is none the safety filter gave.
+SPEED_TOLERANCE = 1e-6
 _QP_STATUSES = frozenset(s.value for s in QPStatus)
 _QP_MODES = frozenset(m.value for m in ConnectivityMode)
 
@@ -31,6 +36,7 @@ class Team:
     candidates: int  # size of the candidate input set (reference 2.5)
     robot_z: int = 2  # the robot sensor's reading size
     target_z: int = 2  # the target sensor's reading size
+    u_max: float = float("inf")  # m per step
     consensus_lag: int = 0
 
 
@@ -42,26 +48,34 @@ def _ids(values: list[int], count: int, what: str) -> None:
 def _rows(rows: list[list[float]], count: int, width: int, what: str) -> None:
     if len(rows) != count or any(len(row) != width for row in rows):
         raise RecordError(f"{what}: expected {count} rows of {width}")
+    if rows and np.abs(rows).max() > MAX_COORDINATE:
+        raise RecordError(f"{what}: a value beyond {MAX_COORDINATE:g}")
+
+
+def _input(u: list[float], team: Team, what: str) -> None:
+    if len(u) != 2 or np.hypot(*u) > team.u_max * (1 + SPEED_TOLERANCE):
+        raise RecordError(f"{what}: must be [ux, uy] within u_max = {team.u_max}")
 
 
 def check_packet(p: Packet, team: Team) -> None:
     _ids([p.origin], team.robots, "Packet.origin")
-    if p.gps is not None and len(p.gps) != 2:
-        raise RecordError("Packet.gps: must be [x, y] or nil")
+    if p.gps is not None:
+        _rows([p.gps], 1, 2, "Packet.gps")
     _ids(p.robot_ids, team.robots, "Packet.robot_ids")
     if p.origin in p.robot_ids:
         raise RecordError("Packet.robot_ids: a robot does not read itself")
     _rows(p.robot_z, len(p.robot_ids), team.robot_z, "Packet.robot_z")
     _ids(p.target_ids, team.targets, "Packet.target_ids")
     _rows(p.target_z, len(p.target_ids), team.target_z, "Packet.target_z")
-    if p.u is not None and len(p.u) != 2:
-        raise RecordError("Packet.u: must be [ux, uy] or nil")
+    if p.u is not None:
+        _input(p.u, team, "Packet.u")
 
 
 def check_choice(c: Choice, team: Team) -> None:
     _ids([c.origin], team.robots, "Choice.origin")
-    if not 0 <= c.candidate < team.candidates or len(c.u_des) != 2:
+    if not 0 <= c.candidate < team.candidates:
         raise RecordError(f"Choice: candidate must be in 0..{team.candidates - 1}")
+    _input(c.u_des, team, "Choice.u_des")
 
 
 def check_turn(t: Turn, team: Team) -> None:

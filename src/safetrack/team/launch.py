@@ -35,7 +35,13 @@ from safetrack.safety.connectivity import algebraic_connectivity, min_distance
 from safetrack.sim.loop import RUN_ARRAYS, RunResult, initial_belief
 from safetrack.sim.metrics import estimate_metrics, planned_metrics, prior_row
 from safetrack.sim.world import World
-from safetrack.team.checks import Team, check_action, check_broadcast, check_report
+from safetrack.team.checks import (
+    SPEED_TOLERANCE,
+    Team,
+    check_action,
+    check_broadcast,
+    check_report,
+)
 from safetrack.team.messages import Briefing, EndPhase, Packet, Report, Round, Sensed
 from safetrack.team.protocol import RecordError, answers
 from safetrack.team.radio import Radio, RadioCounts
@@ -68,9 +74,6 @@ NETWORK_COLUMNS = (
 TEAM_ARRAYS = ("alive", "beliefs_robots", "beliefs_targets")
 # The worst status of the robots' filters is the step's (solved < relaxed < fallback).
 _SEVERITY = {s.value: k for k, s in enumerate(QPStatus)}
-# An applied input longer than u_max by more than this fraction is clipped to u_max (the
-# safety filter's own solutions stay within the solver's tolerance of it).
-CLIP_TOLERANCE = 1e-6
 
 
 class CheckedExchange:
@@ -119,7 +122,7 @@ class CheckedExchange:
         """The input the world applies for a robot's Action: its u, clipped to u_max."""
         u = np.asarray(u, dtype=float)
         norm = float(np.hypot(*u))
-        if norm > self.u_max * (1 + CLIP_TOLERANCE):
+        if norm > self.u_max * (1 + SPEED_TOLERANCE):
             self.clipped += 1
             return u * (self.u_max / norm)
         return u
@@ -181,6 +184,7 @@ def run_team(
         robot_z=len(model.robot_sensor.angular),
         target_z=len(model.target_sensor.angular),
         consensus_lag=scenario.team.consensus_lag,
+        u_max=scenario.robots.u_max,
     )
     books = CheckedExchange(transport, team, scenario.robots.u_max)
     ended = None

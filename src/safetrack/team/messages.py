@@ -271,6 +271,10 @@ _DTYPE = "<f8"
 # is refused before it is allocated.
 MAX_ARRAY = 1 << 22
 MAX_DIMS = 3
+MAX_SIDE = 2048  # the longest side of a symmetric matrix (its triangle is indexed)
+# The most doubles one payload's arrays may decode to, all together: a sparse array's
+# bytes say little of its size, so this, not the payload's length, bounds its memory.
+MAX_DECODED = 1 << 24
 MAX_PAYLOAD = 64 << 20  # bytes of one encoded record
 # Why a node or the world drops what it receives (network.csv, summary.json).
 REJECTIONS = ("undecodable", "out of phase", "bad record", "wrong sender", "failed")
@@ -286,7 +290,7 @@ _SYMMETRIC = {"prior_robots", "novel_robots", "prior_targets", "novel_targets", 
 _INDEX = "<u4"
 
 
-@lru_cache(maxsize=256)
+@lru_cache(maxsize=16)
 def _triangle(n: int) -> tuple[np.ndarray, np.ndarray]:
     """The row and column indices of an n x n matrix's upper triangle, row by row (cached:
     every Consensus record sends a few sizes many times)."""
@@ -309,10 +313,11 @@ def _array_to_wire(value: np.ndarray, symmetric: bool) -> dict:
     return {**out, "symmetric": True, "data": upper.tobytes()}
 
 
-def _array_from_wire(value: Any) -> np.ndarray:
+def _array_from_wire(value: Any, budget: list[int]) -> np.ndarray:
     """An array off the wire, its size checked against what its shape says before any
-    allocation (a shape cannot ask for more memory than the bytes sent justify, beyond
-    :data:`MAX_ARRAY` doubles); finite entries only."""
+    allocation: at most :data:`MAX_ARRAY` doubles, a symmetric matrix's side at most
+    :data:`MAX_SIDE`, and what is left of the payload's ``budget`` (doubles, decreased);
+    finite entries only."""
     if not isinstance(value, dict) or value.get("dtype") != _DTYPE:
         raise MessageError(f"not an array of {_DTYPE}: {type(value).__name__}")
     if not set(value) <= {"dtype", "shape", "data", "symmetric", "index"}:
@@ -328,6 +333,11 @@ def _array_from_wire(value: Any) -> np.ndarray:
         raise MessageError("array: data must be bytes, symmetric a boolean")
     if math.prod(shape) > MAX_ARRAY:
         raise MessageError(f"array: {math.prod(shape)} entries, more than {MAX_ARRAY}")
+    if symmetric and (len(shape) < 2 or shape[-1] > MAX_SIDE):
+        raise MessageError(f"array: a symmetric array's side must be at most {MAX_SIDE}")
+    budget[0] -= math.prod(shape)
+    if budget[0] < 0:
+        raise MessageError(f"array: the payload's arrays hold more than {MAX_DECODED} doubles")
     if len(data) % 8:
         raise MessageError("array: data is not a whole number of doubles")
     values = np.frombuffer(data, dtype=_DTYPE)
@@ -383,7 +393,9 @@ def to_wire(record: Any) -> dict:
     return out
 
 
-def from_wire(data: Any, kinds: typing.Collection[str] | None = None) -> Any:
+def from_wire(
+    data: Any, kinds: typing.Collection[str] | None = None, budget: list[int] | None = None
+) -> Any:
     """The record a plain map holds, every field checked against its declared type
     (``kinds``: the record kinds allowed here; default any). Numbers inside lists must be
     finite; a lone float field (telemetry such as a failed solve's slack) may be NaN."""
@@ -397,6 +409,7 @@ def from_wire(data: Any, kinds: typing.Collection[str] | None = None) -> Any:
         version = data.get("v") if isinstance(data, dict) else None
         raise MessageError(f"not a version-{VERSION} safetrack message: {kind!r} v{version}")
     name = data["kind"]
+    budget = [MAX_DECODED] if budget is None else budget
     if kinds is not None and name not in kinds:
         raise MessageError(f"a {name} is not allowed here (only {', '.join(sorted(kinds))})")
     cls = RECORDS[name]
@@ -411,11 +424,11 @@ def from_wire(data: Any, kinds: typing.Collection[str] | None = None) -> Any:
             if hints[key] is list:
                 if not isinstance(value, list):
                     raise MessageError(f"{name}.{key}: must be a list of records")
-                values[key] = [from_wire(r, allowed) for r in value]
+                values[key] = [from_wire(r, allowed, budget) for r in value]
             else:
-                values[key] = from_wire(value, allowed)
+                values[key] = from_wire(value, allowed, budget)
         elif hints[key] is np.ndarray:
-            values[key] = _array_from_wire(value)
+            values[key] = _array_from_wire(value, budget)
         elif not _checker(hints[key])(value):
             raise MessageError(f"{name}.{key}: not a {_type_name(hints[key])}")
     try:
@@ -502,4 +515,7 @@ def decode(payload: bytes, kinds: typing.Collection[str] | None = None) -> Any:
         data = msgpack.unpackb(payload, raw=False)
     except (msgpack.UnpackException, ValueError, TypeError) as error:
         raise MessageError(f"not msgpack: {error}") from None
-    return from_wire(data, kinds)
+    try:
+        return from_wire(data, kinds)
+    except MemoryError:  # (the bounds above should make this unreachable)
+        raise MessageError("not a message: too large to decode") from None

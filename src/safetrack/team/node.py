@@ -123,6 +123,7 @@ class RobotNode:
             robot_z=len(self.model.robot_sensor.angular),
             target_z=len(self.model.target_sensor.angular),
             consensus_lag=self.scenario.team.consensus_lag,
+            u_max=self.scenario.robots.u_max,
         )
         # What it dropped since its last Report, by reason (messages.REJECTIONS).
         self.rejected: Counter[str] = Counter()

@@ -52,6 +52,7 @@ from dataclasses import dataclass
 
 from safetrack.errors import SafetrackError
 from safetrack.team.messages import (
+    MAX_PAYLOAD,
     NODE_REPLIES,
     WORLD_EVENTS,
     Ack,
@@ -69,6 +70,8 @@ START_TIMEOUT = 120.0  # s for every robot process to come up (imports and compi
 STOP_TIMEOUT = 5.0  # s a robot gets to exit after Stop before it is killed
 LOST_TIMEOUT = 10.0  # s the survivors get to report a death
 LOST_NUDGE = 1.0  # s after which the world tells a survivor that has not noticed it
+# Events a robot process holds unread; more are dropped (the world sends one at a time).
+INBOX = 64
 
 
 class TransportError(SafetrackError):
@@ -113,6 +116,9 @@ def session_config(
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if credentials is not None:
+        # A team session takes no message longer than a record may be (Zenoh's own
+        # default is 1 GiB): a longer one is dropped by Zenoh before it is buffered.
+        config.insert_json5("transport/link/rx/max_message_size", str(MAX_PAYLOAD + 64))
         usrpwd = {
             "user": credentials.user,
             "password": credentials.password,
@@ -170,6 +176,7 @@ class ZenohTransport:
         self.bytes = 0
         self.timeouts = 0
         self.rejected: Counter[str] = Counter()  # what arrived and was dropped, by reason
+        self.unacknowledged = 0  # survivors that never acknowledged a death
         self.folder: str | None = None  # holds the credentials' dictionary
         self.credentials: Credentials | None = None
 
@@ -265,10 +272,15 @@ class ZenohTransport:
         start = time.perf_counter()
         self.processes[robot].kill()
         self.processes[robot].join()
+        self.dead.add(robot)  # (the world knows it: a token of that name may outlive it)
         self._await_lost(robot)
         return time.perf_counter() - start
 
     def lost(self) -> set[int]:
+        """Robots gone since the last call: their token withdrawn, or their process
+        exited (a session holding a token of the same name cannot hide that)."""
+        exited = {r for r, p in self.processes.items() if p.exitcode is not None}
+        self.dead |= exited
         new = self.dead - self.reported
         for robot in sorted(new):
             self._await_lost(robot)
@@ -276,17 +288,29 @@ class ZenohTransport:
 
     # -- internals ----------------------------------------------------------------------
     def _on_reply(self, sample) -> None:
-        """(Zenoh's callback thread) an answer, decoded and attributed to the robot of its
-        key; anything else is dropped and counted here."""
+        """(Zenoh's callback thread) an answer, attributed to the robot of its key and
+        decoded only if its number is one the world can be waiting for (this request's,
+        the last one's, or 0: an Ack of a death); anything else is dropped and counted."""
         payload = bytes(sample.payload)
         self.bytes += len(payload)
         robot = key_robot(str(sample.key_expr).removesuffix("/reply"), self.team)
+        if robot is None:
+            self.rejected["wrong sender"] += 1
+            return
+        current = self.seq.get(robot, 0)
+        if len(payload) < _SEQ.size or _SEQ.unpack_from(payload)[0] not in (
+            0,
+            current,
+            current - 1,
+        ):
+            self.rejected["out of phase"] += 1
+            return
         try:
             seq, record = unframe(payload, NODE_REPLIES)
         except MessageError:
             self.rejected["undecodable"] += 1
             return
-        if robot is None or record.origin != robot:
+        if record.origin != robot:
             self.rejected["wrong sender"] += 1
             return
         self.replies.put((seq, record))
@@ -356,10 +380,9 @@ class ZenohTransport:
             if robot in self.dead and survivors <= acked:
                 break
             waited = time.monotonic() - start
-            if waited > LOST_TIMEOUT:
-                raise TransportError(
-                    f"robot {robot}'s death was not noticed by {survivors - acked}"
-                )
+            if waited > LOST_TIMEOUT:  # told and silent: it will time out as it goes on
+                self.unacknowledged += len(survivors - acked)
+                break
             if robot in self.dead and waited > LOST_NUDGE:
                 for r in sorted(survivors - acked - told):
                     self.seq[r] = self.seq.get(r, 0) + 1
@@ -410,6 +433,12 @@ class _Inbox:
         a payload that was dropped."""
         from safetrack.team.node import RobotNode
 
+        if len(payload) < _SEQ.size:
+            self.reject("undecodable")
+            return 0, []
+        if self.seq is not None and _SEQ.unpack_from(payload)[0] != self.seq + 1:
+            self.reject("out of phase")  # (not decoded: a payload's work is bounded by this)
+            return 0, []
         try:
             seq, event = unframe(payload, WORLD_EVENTS)
         except MessageError:
@@ -467,6 +496,14 @@ def _serve(endpoint: str, prefix: str, robot: int, credentials: Credentials) -> 
     import zenoh
 
     inbox: queue.Queue = queue.Queue()
+    overflow = [0]  # events refused while the inbox was full
+
+    def offer(sample) -> None:  # (Zenoh's callback thread)
+        if inbox.qsize() >= INBOX:
+            overflow[0] += 1
+        else:
+            inbox.put(("event", bytes(sample.payload)))
+
     # Listening on an ephemeral loopback port, for the other robots' direct links.
     session = zenoh.open(
         session_config(
@@ -475,9 +512,7 @@ def _serve(endpoint: str, prefix: str, robot: int, credentials: Credentials) -> 
     )
     try:
         keep = [
-            session.declare_subscriber(
-                f"{prefix}/robot/{robot}/event", lambda s: inbox.put(("event", bytes(s.payload)))
-            ),
+            session.declare_subscriber(f"{prefix}/robot/{robot}/event", offer),
             session.liveliness().declare_subscriber(
                 f"{prefix}/alive/**",
                 lambda s: inbox.put(("alive", str(s.key_expr), s.kind)),
@@ -504,6 +539,9 @@ def _serve(endpoint: str, prefix: str, robot: int, credentials: Credentials) -> 
                     for answer in node.handle(Lost(peer)):
                         publisher.put(frame(0, answer))
                 continue
+            while overflow[0]:
+                overflow[0] -= 1
+                world.reject("out of phase")
             handled = world.handle(item[1])
             if handled is None:
                 return
