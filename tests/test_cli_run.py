@@ -87,6 +87,12 @@ def mutate(path, value):
 
 BAD = [
     ("yaml", "robots: [unclosed", "not valid YAML"),
+    (
+        "a-million-robots",
+        mutate(("robots", "initial"), {"layout": "grid", "count": 10**6}),
+        "robots.initial: 1000000 bodies, more than the 1000 allowed",
+    ),
+    ("too-many-steps", mutate(("steps",), 10**12), "steps: Input should be less than or equal"),
     ("not-a-mapping", "- 1\n- 2\n", "a scenario must be a mapping"),
     (
         "unknown-key",

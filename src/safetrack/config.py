@@ -44,6 +44,12 @@ SensorName = Annotated[str, _kind_of("sensor")]  # relative, range_bearing, ... 
 MotionName = Annotated[str, _kind_of("motion")]  # random_walk, constant_velocity or a plugin's
 
 
+# The largest run a scenario may ask for: the work and memory of a step grow with the
+# bodies (a joint covariance of 2N + dM rows), so a scenario past these is refused first.
+MAX_BODIES = 1000  # robots, and targets
+MAX_STEPS = 100_000
+
+
 class Strict(BaseModel):
     """Base of every schema: no unknown keys, no type coercion, no NaN or infinity."""
 
@@ -403,7 +409,7 @@ class GpsConfig(Strict):
 class Scenario(Strict):
     name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")] = "scenario"
     seed: Annotated[int, Field(ge=0)] = 0
-    steps: Annotated[int, Field(ge=1)] = 50
+    steps: Annotated[int, Field(ge=1, le=MAX_STEPS)] = 50
     dt: PositiveFloat = 1.0  # s per step
     robots: RobotsConfig
     targets: TargetsConfig
@@ -789,6 +795,12 @@ def check_scenario(scenario: Scenario, where: str) -> None:
     ):
         if isinstance(spec, list) and (len(spec) == 0 or any(len(p) != 2 for p in spec)):
             fail(f"{name}: must be a non-empty list of [x, y] positions")
+    for name, spec in (
+        ("robots.initial", scenario.robots.initial),
+        ("targets.initial", scenario.targets.initial),
+    ):
+        if position_count(spec) > MAX_BODIES:  # (before any array of that size is made)
+            fail(f"{name}: {position_count(spec)} bodies, more than the {MAX_BODIES} allowed")
     robots = layout_positions(scenario.robots.initial)
     n = position_count(scenario.robots.initial)
     m = position_count(scenario.targets.initial)
