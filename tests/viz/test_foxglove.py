@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
-from websockets.exceptions import InvalidMessage
+from websockets.exceptions import ConnectionClosedError, InvalidMessage
 from websockets.sync.client import connect
 
 from safetrack.cli import main
@@ -25,6 +25,9 @@ from safetrack.config import builtin_scenarios
 from safetrack.safety.connectivity import adjacency
 from safetrack.team.zenoh_transport import free_port
 
+# A connection the bridge closes before any HTTP reply: the client sees the close while
+# reading the reply, or, if it comes first, while still sending its request.
+REFUSED = (InvalidMessage, ConnectionClosedError)
 SUBPROTOCOL = "foxglove.sdk.v1"
 LEGACY = "foxglove.websocket.v1"  # what Lichtblick and older Foxglove apps ask for
 
@@ -374,6 +377,40 @@ def test_realtime_alone_paces_the_run_and_changes_no_result(tmp_path):
         np.testing.assert_array_equal(plain[key], paced[key], err_msg=key)
 
 
+def test_clients_that_hold_every_slot_without_a_word_are_let_go(monkeypatch):
+    """MAX_CLIENTS clients that finish the handshake and then neither read nor write are
+    closed after IDLE_TIMEOUT_S, and a new client is served."""
+    import foxglove
+
+    from safetrack.viz import ws_bridge
+    from safetrack.viz.foxglove import Server
+
+    monkeypatch.setattr(ws_bridge, "IDLE_TIMEOUT_S", 1.0)
+    server = Server(0, foxglove.Context())
+    port = server.port
+    idle = []
+    try:
+        for _ in range(ws_bridge.MAX_CLIENTS):
+            sock = socket.create_connection(("127.0.0.1", port))
+            sock.sendall(
+                b"GET / HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+                b"Sec-WebSocket-Protocol: " + SUBPROTOCOL.encode() + b"\r\n\r\n"
+            )
+            idle.append(sock)
+        time.sleep(0.3)
+        with pytest.raises(REFUSED):  # every slot is held
+            connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=5)
+        time.sleep(2.0)  # past the idle timeout: the bridge lets them go
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL]) as ws:
+            assert json.loads(ws.recv(timeout=5))["op"] == "serverInfo"
+    finally:
+        for sock in idle:
+            sock.close()
+        server.stop()
+    assert port_is_free(port)
+
+
 def test_the_bridge_bounds_what_a_connection_can_ask():
     """A header that never ends is dropped, connections beyond MAX_CLIENTS are refused,
     and the server serves on afterwards; stopping frees the port."""
@@ -392,7 +429,7 @@ def test_the_bridge_bounds_what_a_connection_can_ask():
             assert flood.recv(1) == b""  # closed by the bridge
         idle = [socket.create_connection(("127.0.0.1", port)) for _ in range(MAX_CLIENTS)]
         time.sleep(0.2)  # the bridge has taken them in
-        with pytest.raises(InvalidMessage):  # closed before any HTTP reply
+        with pytest.raises(REFUSED):  # closed before any HTTP reply
             connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=5)
         for sock in idle:
             sock.close()

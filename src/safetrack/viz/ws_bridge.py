@@ -13,7 +13,10 @@ handshake valid: Sec-WebSocket-Accept depends on the client's key only.
 What a connection can ask of the bridge is bounded: at most ``MAX_CLIENTS`` at once, a
 handshake header of at most ``MAX_HEADER_BYTES`` that must arrive within
 ``HANDSHAKE_TIMEOUT_S``; after the handshake it copies with back-pressure (a slow client
-slows its own reads from the server, whose per-client backlog then drops old messages).
+slows its own reads from the server, whose per-client backlog then drops old messages),
+and closes a connection whose client leaves sent data unread for ``STALL_TIMEOUT_S`` or
+that moves nothing either way for ``IDLE_TIMEOUT_S``, so idle clients cannot hold every
+slot.
 """
 
 from __future__ import annotations
@@ -27,6 +30,10 @@ LEGACY = "foxglove.websocket.v1"
 SDK_SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.sdk.v1.1")
 MAX_CLIENTS = 16
 MAX_HEADER_BYTES = 16 * 1024
+# s a client may leave sent data unread, and a connection may move nothing at all, before
+# it is closed (a slot held by a client that never reads is freed for another)
+STALL_TIMEOUT_S = 10.0
+IDLE_TIMEOUT_S = 120.0
 HANDSHAKE_TIMEOUT_S = 10.0
 _CHUNK = 64 * 1024
 _HEADER = b"sec-websocket-protocol"
@@ -68,10 +75,20 @@ def rewrite_reply(head: bytes) -> bytes:
     return head
 
 
-async def _copy(source: asyncio.StreamReader, sink: asyncio.StreamWriter) -> None:
+async def _copy(source: asyncio.StreamReader, sink: asyncio.StreamWriter, seen: list) -> None:
+    """Bytes from source to sink until either closes; ``seen[0]``: the loop time of the
+    last bytes moved. A sink that takes nothing for ``STALL_TIMEOUT_S`` ends the copy."""
     while data := await source.read(_CHUNK):
+        seen[0] = asyncio.get_running_loop().time()
         sink.write(data)
-        await sink.drain()
+        await asyncio.wait_for(sink.drain(), STALL_TIMEOUT_S)
+
+
+async def _idle(seen: list) -> None:
+    """Returns once no bytes moved either way for ``IDLE_TIMEOUT_S``."""
+    loop = asyncio.get_running_loop()
+    while (left := seen[0] + IDLE_TIMEOUT_S - loop.time()) > 0:
+        await asyncio.sleep(left)
 
 
 class Bridge:
@@ -112,11 +129,13 @@ class Bridge:
             )
             writer.write(rewrite_reply(reply) if legacy else reply)
             await writer.drain()
+            seen = [asyncio.get_running_loop().time()]
             copies = [
-                asyncio.ensure_future(_copy(reader, upstream_writer)),
-                asyncio.ensure_future(_copy(upstream_reader, writer)),
+                asyncio.ensure_future(_copy(reader, upstream_writer, seen)),
+                asyncio.ensure_future(_copy(upstream_reader, writer, seen)),
+                asyncio.ensure_future(_idle(seen)),
             ]
-            try:  # one side closing ends the connection
+            try:  # one side closing, stalling or both idling ends the connection
                 await asyncio.wait(copies, return_when=asyncio.FIRST_COMPLETED)
             finally:
                 for copy in copies:
