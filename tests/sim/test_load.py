@@ -248,6 +248,20 @@ BAD = [
         "trajectory.npz: 'extra': shape (1000000,), larger than a run's",
     ),
     (
+        "npz-infinite",
+        lambda d: rewrite_npz(
+            d / "trajectory.npz", lambda a: a["true_robots"].__setitem__((1, 0, 0), np.inf)
+        ),
+        "trajectory.npz: true_robots: an infinite value",
+    ),
+    (
+        "metrics-a-5000-digit-integer",
+        lambda d: csv_lines(
+            d / "metrics.csv", lambda lines: replace_field(lines, 2, 0, "9" * 5000)
+        ),
+        "metrics.csv: line 3: step must be 1",
+    ),
+    (
         "npz-posterior0-incomplete",
         lambda d: rewrite_npz(d / "trajectory.npz", lambda a: a.pop("posterior0_targets")),
         "trajectory.npz: no array posterior0_targets",

@@ -32,7 +32,7 @@ POSTERIOR0 = (
     "posterior0_targets",
     "posterior0_target_cov",
 )
-_INT = re.compile(r"-?[0-9]+")
+_INT = re.compile(r"-?[0-9]{1,30}")  # (a run writes no integer longer; Python's limit is 4300)
 
 
 def load_run(folder: str | Path) -> RunResult:
@@ -227,7 +227,11 @@ def _read_arrays(path: Path, shapes: dict, required: set[str]) -> dict[str, np.n
         if total > LOAD_LIMIT_BYTES:
             raise InputError(f"{path}: its arrays take more than {LOAD_LIMIT_BYTES >> 30} GiB")
         with np.load(path, allow_pickle=False) as data:
-            return {name: data[name] for name in names}
+            arrays = {name: data[name] for name in names}
+        for name, array in arrays.items():  # (NaN marks the dead and the unheld; inf no one)
+            if array.dtype.kind == "f" and np.isinf(array).any():
+                raise InputError(f"{path}: {name}: an infinite value")
+        return arrays
     except InputError:
         raise
     except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, ValueError, EOFError) as error:
