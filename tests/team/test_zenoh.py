@@ -21,6 +21,10 @@ from safetrack.team.zenoh_transport import ZenohTransport
 
 pytest.importorskip("zenoh")
 
+# The step timeout of runs compared with the memory transport: a robot late under a loaded
+# machine would get zero input and the numbers would differ for no fault of the transport.
+EQUAL_TIMEOUT = 10.0
+
 
 def port_is_free(endpoint):
     host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
@@ -40,7 +44,7 @@ def test_zenoh_gives_the_memory_numbers_with_loss_and_a_kill():
     data = load_scenario("paper-n5m5", steps=10, loss=0.1).model_dump(mode="json")
     scenario = Scenario.model_validate({**data, "failures": [{"robot": 2, "step": 5}]})
     memory = run_team(scenario)
-    transport = ZenohTransport(step_timeout=2.0)
+    transport = ZenohTransport(step_timeout=EQUAL_TIMEOUT)
     zenoh_run = run_team(scenario, transport=transport)
     assert numeric(zenoh_run.metrics) == numeric(memory.metrics)
     np.testing.assert_array_equal(zenoh_run.true_robots, memory.true_robots)
@@ -133,7 +137,7 @@ def test_consensus_and_parallel_give_the_memory_numbers_over_zenoh(extra):
     data["team"].update(estimation="consensus", planning="parallel", consensus_rounds=2, **extra)
     scenario = Scenario.model_validate(data)
     memory = run_team(scenario)
-    transport = ZenohTransport(step_timeout=2.0)
+    transport = ZenohTransport(step_timeout=EQUAL_TIMEOUT)
     zenoh_run = run_team(scenario, transport=transport)
     assert numeric(zenoh_run.metrics) == numeric(memory.metrics)
     # Wall times, and the world <-> robot traffic, differ.

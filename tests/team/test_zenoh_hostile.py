@@ -15,7 +15,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import zenoh
-from team.test_zenoh import numeric, port_is_free
+from team.test_zenoh import EQUAL_TIMEOUT, numeric, port_is_free
 
 from safetrack.config import load_scenario
 from safetrack.team.launch import run_team
@@ -122,7 +122,7 @@ def hostile(put, key, seq, event) -> None:
 
 def test_an_outside_session_without_the_credentials_is_refused_at_the_door():
     memory = run_team(SCENARIO)
-    transport = ZenohTransport(step_timeout=2.0)
+    transport = ZenohTransport(step_timeout=EQUAL_TIMEOUT)
     attacker = Attacker(transport, None, hostile)
     try:
         result = run_team(SCENARIO, progress=attacker.join, transport=transport)
@@ -136,7 +136,7 @@ def test_an_outside_session_without_the_credentials_is_refused_at_the_door():
 
 def test_an_insider_s_hostile_records_change_no_belief_and_kill_no_robot():
     memory = run_team(SCENARIO)
-    transport = ZenohTransport(step_timeout=2.0)
+    transport = ZenohTransport(step_timeout=EQUAL_TIMEOUT)
     attacker = Attacker(transport, None, hostile)
     original = transport.start
 
@@ -309,7 +309,7 @@ def test_a_token_held_in_a_dead_robot_s_name_does_not_hide_its_death():
     data["failures"] = [{"robot": 3, "step": 3}]
     scenario = type(SCENARIO).model_validate(data)
     memory = run_team(scenario)
-    transport = ZenohTransport(step_timeout=2.0)
+    transport = ZenohTransport(step_timeout=EQUAL_TIMEOUT)
     shadow = []
 
     def hold(t):

@@ -152,9 +152,12 @@ class Bridge:
     def stop(self) -> None:
         async def close():
             self._server.close()
-            for task in list(self._tasks):
-                task.cancel()
-            await asyncio.gather(*self._tasks, return_exceptions=True)
+            await asyncio.sleep(0)  # a connection accepted just now starts its task
+            while self._tasks:  # (until none is left, however late it started)
+                for task in list(self._tasks):
+                    task.cancel()
+                await asyncio.gather(*list(self._tasks), return_exceptions=True)
+                await asyncio.sleep(0)
             await self._server.wait_closed()
             await asyncio.sleep(0)  # lets the closed transports release their sockets
 
