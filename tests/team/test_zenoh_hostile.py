@@ -31,8 +31,8 @@ class Attacker:
     ``act(session, key, seq, event)``; it also declares liveliness tokens that name no
     robot, and withdraws them."""
 
-    def __init__(self, transport: ZenohTransport, credentials, act):
-        self.transport, self.credentials, self.act = transport, credentials, act
+    def __init__(self, transport: ZenohTransport, act, insider: bool):
+        self.transport, self.act, self.insider = transport, act, insider
         self.heard: list[str] = []  # keys of what it heard others send
         self.sent: set[bytes] = set()  # (a session hears its own puts: those are not news)
         self.session = None
@@ -41,10 +41,13 @@ class Attacker:
     def join(self, t: int) -> None:  # a progress callback: joins after step 1
         if t != 1 or self.session is not None:
             return
-        config = session_config(
-            connect=[self.transport.endpoint], mode="client", credentials=self.credentials
-        )
-        if self.credentials is None:  # (a client without credentials cannot open at all)
+        if self.insider:  # the run's own credentials, as a team member holds them
+            config = session_config(
+                connect=[self.transport.endpoint],
+                mode="client",
+                credentials=self.transport.credentials,
+            )
+        else:  # (a client without credentials cannot open at all: a peer, then)
             config = session_config(connect=[self.transport.endpoint])
         self.session = zenoh.open(config)
         prefix = self.transport.prefix
@@ -118,12 +121,13 @@ def hostile(put, key, seq, event) -> None:
         "",
     )
     put(reply, frame(seq, action))  # an answer in another robot's name
+    put(reply, seq.to_bytes(8, "big") + b"\xc1")  # in turn, but no record
 
 
 def test_an_outside_session_without_the_credentials_is_refused_at_the_door():
     memory = run_team(SCENARIO)
     transport = ZenohTransport(step_timeout=EQUAL_TIMEOUT)
-    attacker = Attacker(transport, None, hostile)
+    attacker = Attacker(transport, hostile, insider=False)
     try:
         result = run_team(SCENARIO, progress=attacker.join, transport=transport)
     finally:
@@ -137,14 +141,7 @@ def test_an_outside_session_without_the_credentials_is_refused_at_the_door():
 def test_an_insider_s_hostile_records_change_no_belief_and_kill_no_robot():
     memory = run_team(SCENARIO)
     transport = ZenohTransport(step_timeout=EQUAL_TIMEOUT)
-    attacker = Attacker(transport, None, hostile)
-    original = transport.start
-
-    def start(briefings):  # the insider gets the run's credentials once they exist
-        original(briefings)
-        attacker.credentials = transport.credentials
-
-    transport.start = start
+    attacker = Attacker(transport, hostile, insider=True)
     try:
         result = run_team(SCENARIO, progress=attacker.join, transport=transport)
     finally:
@@ -175,14 +172,7 @@ def forge_actions(put, key, seq, event) -> None:
 
 def test_forged_inputs_are_clipped_to_the_speed_limit():
     transport = ZenohTransport(step_timeout=2.0)
-    attacker = Attacker(transport, None, forge_actions)
-    original = transport.start
-
-    def start(briefings):
-        original(briefings)
-        attacker.credentials = transport.credentials
-
-    transport.start = start
+    attacker = Attacker(transport, forge_actions, insider=True)
     try:
         result = run_team(SCENARIO, progress=attacker.join, transport=transport)
     finally:
@@ -269,21 +259,15 @@ def test_a_stop_forged_in_turn_is_a_robot_leaving_and_the_world_goes_on():
                 put(key, frame(seq + 1, Stop("forged")))
 
     transport = ZenohTransport(step_timeout=2.0)
-    attacker = Attacker(transport, None, stop_robot_3)
-    original = transport.start
-
-    def start(briefings):
-        original(briefings)
-        attacker.credentials = transport.credentials
-
-    transport.start = start
+    attacker = Attacker(transport, stop_robot_3, insider=True)
     try:
         result = run_team(SCENARIO, progress=attacker.join, transport=transport)
     finally:
         attacker.close()
     assert forged
     (fault,) = result.team["faults"]
-    assert fault["robot"] == 3 and fault["kind"] == "died" and fault["step"] == 3
+    # (it left after step 2; the world notices when its token goes: at step 3, or 4)
+    assert fault["robot"] == 3 and fault["kind"] == "died" and fault["step"] in (3, 4)
     assert [row["live_robots"] for row in result.network][-1] == 3
 
 
