@@ -9,7 +9,9 @@ record and counts it, so nothing malformed enters a belief or the world's bookke
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -53,7 +55,7 @@ def _rows(rows: list[list[float]], count: int, width: int, what: str) -> None:
 
 
 def _input(u: list[float], team: Team, what: str) -> None:
-    if len(u) != 2 or np.hypot(*u) > team.u_max * (1 + SPEED_TOLERANCE):
+    if len(u) != 2 or float(np.hypot(u[0], u[1])) > team.u_max * (1 + SPEED_TOLERANCE):
         raise RecordError(f"{what}: must be [ux, uy] within u_max = {team.u_max}")
 
 
@@ -118,7 +120,7 @@ def check_consensus(c: Consensus, team: Team) -> None:
         raise RecordError("Consensus.target_weights: one column per target")
 
 
-_BETWEEN_ROBOTS = {
+_BETWEEN_ROBOTS: dict[type, Callable[[Any, Team], None]] = {
     Packet: check_packet,
     Choice: check_choice,
     Turn: check_turn,

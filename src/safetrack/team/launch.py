@@ -22,6 +22,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from contextlib import closing
+from typing import Any
 
 import numpy as np
 
@@ -120,12 +121,12 @@ class CheckedExchange:
 
     def applied(self, u: list[float]) -> np.ndarray:
         """The input the world applies for a robot's Action: its u, clipped to u_max."""
-        u = np.asarray(u, dtype=float)
-        norm = float(np.hypot(*u))
+        applied = np.asarray(u, dtype=float)
+        norm = float(np.hypot(applied[0], applied[1]))
         if norm > self.u_max * (1 + SPEED_TOLERANCE):
             self.clipped += 1
-            return u * (self.u_max / norm)
-        return u
+            return applied * (self.u_max / norm)
+        return applied
 
     def counts(self) -> tuple[int, int, int]:
         """(records the robots dropped, answers dropped by the world or the transport,
@@ -166,7 +167,7 @@ def run_team(
     n, m = prior.n_robots, prior.n_targets
     alive = np.ones(n, dtype=bool)
     radio = Radio(n, scenario.safety.comm_range, scenario.network.loss, scenario.seed)
-    failing = {}
+    failing: dict[int, list[int]] = {}
     for failure in scenario.failures:
         failing.setdefault(failure.step, []).append(failure.robot)
     briefings = {i: _briefing(scenario, prior, i) for i in range(n)}
@@ -281,8 +282,11 @@ def run_team(
                 observer(history.snapshot(scenario, t, _planned(previous, u, alive)))
             if progress is not None:
                 progress(t)
-    extras = getattr(world.robots, "metrics", lambda: {})()
-    modes = {"estimation": scenario.team.estimation, "planning": planning_used(scenario)[0]}
+    extras: dict = getattr(world.robots, "metrics", lambda: {})()
+    modes: dict[str, Any] = {
+        "estimation": scenario.team.estimation,
+        "planning": planning_used(scenario)[0],
+    }
     if scenario.team.estimation == "consensus":
         modes["consensus_novel"] = scenario.team.novel
     modes.update(books.totals(), ended=ended)

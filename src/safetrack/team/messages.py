@@ -498,7 +498,7 @@ def _checker(hint: Any):
 
 
 def _type_name(hint: Any) -> str:
-    return getattr(hint, "__name__", None) if not typing.get_args(hint) else str(hint)
+    return str(getattr(hint, "__name__", hint)) if not typing.get_args(hint) else str(hint)
 
 
 def encode(record: Any) -> bytes:
