@@ -1,24 +1,34 @@
 """The decoupled EKF: hand-computed updates, Joseph-form invariants, the iterated update."""
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from problems import random_belief
 
-from safetrack.config import ModelConfig
+from safetrack.config import ModelConfig, load_scenario
+from safetrack.estimation import ekf
 from safetrack.estimation.belief import Belief
 from safetrack.estimation.ekf import (
     DecoupledEKF,
     compressed,
+    iterated_update,
     joseph_update,
     likely_readers,
+    target_information,
+    target_whitened_residuals,
     update_robots,
     update_targets,
 )
 from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements, draw_measurements
+from safetrack.sim.loop import run_scenario
+
+DATA = Path(__file__).parents[1] / "data"
 
 
 def measurements(n, m, gps=None, robots=None, robots_valid=None, targets=None):
@@ -315,3 +325,101 @@ def test_absent_measurements_change_nothing():
     x, P = update_targets(mean, cov, np.zeros((2, 2)), z, model)
     np.testing.assert_array_equal(x, mean)
     np.testing.assert_allclose(P, cov)
+
+
+def traced_update(prior_x, prior_P, measure, residual, iterations):
+    """:func:`iterated_update` and, per batch row, the points it went through: every
+    linearisation point (the prior first), then the estimate."""
+    points = [[x] for x in prior_x]
+    calls = []
+
+    def measuring(x, rows):
+        calls.append((np.asarray(rows), x.copy()))
+        return measure(x, rows)
+
+    x, P = iterated_update(prior_x, prior_P, measuring, residual, iterations)
+    for rows, x_lin in calls[1:]:
+        for b, point in zip(rows, x_lin, strict=True):
+            points[b].append(point)
+    for b, point in enumerate(x):
+        points[b].append(point)
+    return (
+        x,
+        P,
+        [np.array(p) for p in points],
+        [sum(b in r for r, _ in calls) for b in range(len(x))],
+    )
+
+
+def uphill_steps(costs, points):
+    """How many of the steps between consecutive points do not lower the cost; a step
+    that does not move (a row stopping) may keep it."""
+    moved = np.any(np.diff(points, axis=0) != 0, axis=-1)
+    rises = np.diff(costs)
+    return int(np.sum(np.where(moved, rises >= 0, rises > 0)))
+
+
+def test_iterated_update_lowers_the_cost_at_every_step_next_to_a_robot():
+    """A target 0.12 m from a robot (a paper-n4m5 update): the softened Jacobian's
+    Gauss-Newton steps there go uphill on the exact MAP cost even when short; every step
+    taken lowers that cost (computed here from the sensor model), and the update stops
+    in fewer than 10 iterations."""
+    data = json.loads((DATA / "ekf_cycle.json").read_text())
+    model = SystemModel.from_config(ModelConfig(**data["model"]))
+    robots, readings = np.array(data["robots"]), np.array(data["readings"])
+    n = robots.shape[0]
+    z = measurements(n, 1, targets=readings[:, None, :])
+    prior_x, prior_P = np.array([data["prior_mean"]]), np.array([data["prior_cov"]])
+
+    def measure(x, rows):
+        return target_information(x, robots, z, model, rows)
+
+    def residual(x, rows):
+        return target_whitened_residuals(x, robots, z, model, rows)
+
+    iterations = model.ekf_iterations
+    x, P, (points,), (linearisations,) = traced_update(
+        prior_x, prior_P, measure, residual, iterations
+    )
+    sensor, information = model.target_sensor, np.linalg.inv(prior_P[0])
+
+    def cost(point):
+        e, delta = point - prior_x[0], point - robots
+        r = sensor.residual(readings, sensor.h(delta))
+        return e @ information @ e + np.sum(r**2 / sensor.noise_variances(delta))
+
+    costs = np.array([cost(p) for p in points])
+    assert uphill_steps(costs, points) == 0, costs
+    assert linearisations < 10
+    for got, want in zip((x, P), update_targets(prior_x, prior_P, robots, z, model), strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize(
+    "name", ["paper-n4m5", "paper-n5m5", "paper-n6m5", "team-n20m20-range", "gps-denied-n5m5"]
+)
+def test_no_update_of_a_full_run_reaches_the_iteration_cap_or_goes_uphill(name, monkeypatch):
+    """Every iterated update of a full (centralized) run: no row needs all of
+    ``model.ekf_iterations`` linearisations, and every step lowers the MAP cost."""
+    seen = {"rows": 0, "capped": 0, "uphill": 0}
+
+    def counting(prior_x, prior_P, measure, residual, iterations):
+        if iterations == 1:
+            return iterated_update(prior_x, prior_P, measure, residual, iterations)
+        x, P, points, linearisations = traced_update(
+            prior_x, prior_P, measure, residual, iterations
+        )
+        information = np.linalg.inv(prior_P)
+        for b, p in enumerate(points):
+            e = p - prior_x[b]
+            w = residual(p, np.full(len(p), b))
+            costs = np.einsum("ki,ij,kj->k", e, information[b], e) + np.sum(w * w, axis=-1)
+            seen["uphill"] += uphill_steps(costs, p)
+        seen["rows"] += len(points)
+        seen["capped"] += sum(k == iterations for k in linearisations)
+        return x, P
+
+    monkeypatch.setattr(ekf, "iterated_update", counting)
+    run_scenario(load_scenario(name))
+    assert seen["rows"] > 200
+    assert seen["capped"] == 0 and seen["uphill"] == 0, seen

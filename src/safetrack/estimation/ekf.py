@@ -16,8 +16,9 @@ measurement is re-linearised at the running posterior mean,
 
 .. math:: x_{k+1} = \bar x + K_k \big(z - h(x_k) - H_k (\bar x - x_k)\big),
 
-each Gauss-Newton step damped so that the MAP cost does not grow, so that a first update
-from a very poor prior (P_T0 = 1000 I) does not diverge; one iteration is the ordinary EKF.
+each Gauss-Newton step damped so that every step taken lowers the MAP cost, so that a
+first update from a very poor prior (P_T0 = 1000 I) does not diverge and one near a robot
+does not cycle; one iteration is the ordinary EKF.
 
 The measurements of one update are mutually independent, so their information adds up:
 each update sums it (for the robot team pair by pair, as a block Laplacian, never
@@ -37,16 +38,25 @@ from safetrack.estimation.belief import Belief
 from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements
 
-# An iterated update stops early once a step moves the iterate less than this many
-# posterior standard deviations (Mahalanobis): statistically nothing, and with the
-# softened Jacobian's linear convergence near the optimum it saves most iterations.
+# A step shorter than this many posterior standard deviations (Mahalanobis) is
+# statistically nothing: it is not taken, and a row whose Gauss-Newton step is that short
+# has converged.
 _ITERATION_TOLERANCE = 1e-2
-# A step shorter than this many posterior standard deviations (Mahalanobis) is taken in
-# full: the linearisation holds there, and near the optimum the softened Jacobian's
-# Gauss-Newton direction is slightly inexact, so a cost test would only make it creep.
-_TRUSTED_STEP = 1.0
-# The damping tries alpha = 1, 1/2, ..., 2^-_HALVINGS (then falls back to the full step).
+# A damped step shorter than this many posterior standard deviations is not taken either:
+# where only so short a part of the Gauss-Newton step lowers the MAP cost, the
+# linearisation misleads there, and following it the iterates would creep until the cap.
+_DAMPED_STEP = 0.1
+# A step is taken outright when it lowers the MAP cost by at least this share of what the
+# linearised cost predicts. A full step that lowers it by less has overshot: taken, the
+# iterates zigzag across the optimum and converge linearly, slowly enough to meet the
+# iteration cap; a shorter one lands near the optimum.
+_SUFFICIENT_DECREASE = 0.25
+# The damping tries alpha = 1, 1/2, ..., 2^-_HALVINGS (those at least _DAMPED_STEP long).
 _HALVINGS = 10
+# Within this many posterior standard deviations, a row whose full Gauss-Newton steps no
+# longer halve has stalled: with a robot almost on a target the softened Jacobian's
+# Gauss-Newton map contracts slowly there.
+_STALL_STEP = 1.0
 
 
 def symmetrize(P: np.ndarray) -> np.ndarray:
@@ -105,14 +115,15 @@ def iterated_update(
     (., m); ``residual(x, rows)`` returns only the last, for the MAP cost. Each update is
     one Joseph-form update with the compressed pseudo-measurement of :func:`compressed`.
     With ``iterations`` = 1 this is the EKF. With more, each Gauss-Newton step is damped
-    (see :func:`_damped`), which keeps a first update from a very poor prior from
-    overshooting; each row stops once it has converged, and later iterations compute
-    only the rows still going.
+    (see :func:`_damped`) so that every step taken lowers the MAP cost
+    |x - prior_x|^2_{P^-1} + |whitened residual|^2; each row stops once it has converged
+    or stalled, and later iterations compute only the rows still going.
     """
     rows = np.arange(prior_x.shape[0])
     x_lin = prior_x
     prior_information = np.linalg.inv(prior_P) if iterations > 1 else None
     previous = np.full(rows.size, np.inf)
+    cost_lin = None  # the MAP cost at x_lin, once known
     x_out, P_out = prior_x.copy(), prior_P.copy()
     for _ in range(iterations):
         x0, P0 = prior_x[rows], prior_P[rows]
@@ -124,58 +135,62 @@ def iterated_update(
             return x, P
         step = x - x_lin
         mahalanobis2 = np.einsum("bi,bi->b", step, np.linalg.solve(P, step[..., None])[..., 0])
-        x = _damped(
+        alpha, cost_lin = _damped(
             x_lin,
+            np.sum(whitened * whitened, -1) if cost_lin is None else cost_lin,
+            x_lin - x0,
             step,
             mahalanobis2,
-            x0,
             prior_information[rows],
             lambda x, idx, rows=rows: residual(x, rows[idx]),
-            whitened,
         )
+        x = x_lin + alpha[:, None] * step
         x_out[rows], P_out[rows] = x, P
-        # A row stops when its step is negligible, or when, already inside the trusted
-        # region, its steps no longer halve: with a robot almost on a target the softened
-        # Jacobian's Gauss-Newton map contracts slowly or cycles there, and the update it
-        # stops with is still better linearised than the one-pass EKF's.
-        stalled = (mahalanobis2 <= _TRUSTED_STEP**2) & (mahalanobis2 >= 0.25 * previous)
-        going = ~((mahalanobis2 < _ITERATION_TOLERANCE**2) | stalled)
+        # A row stops when it has converged (alpha = 0: its step is negligible or no tried
+        # part of it lowers the cost), or when, within _STALL_STEP, its full steps no longer
+        # halve; the update it stops with is still better linearised than the one-pass
+        # EKF's. Halving is measured from a step taken in full only: after a damped one
+        # comes the rest.
+        stalled = (mahalanobis2 <= _STALL_STEP**2) & (mahalanobis2 >= 0.25 * previous)
+        going = (alpha > 0) & ~stalled
         if not going.any():
             break
-        rows, x_lin, previous = rows[going], x[going], mahalanobis2[going]
+        full = np.where(alpha == 1.0, mahalanobis2, np.inf)
+        rows, x_lin, previous, cost_lin = rows[going], x[going], full[going], cost_lin[going]
     return x_out, P_out
 
 
-def _damped(x0, step, mahalanobis2, prior_x, prior_information, residual, whitened0):
-    """x0 + alpha * step per batch row: the full step if it is short (within
-    ``_TRUSTED_STEP`` posterior standard deviations) or does not increase the MAP cost
-    |x - prior_x|^2_{P^-1} + |whitened residual|^2, else the first of alpha = 1/2, 1/4, ...
-    that lowers it. Where none does, the step is not a descent direction of the exact
-    cost (the softened Jacobian's Gauss-Newton fixed point differs from the exact MAP
-    point by O(s^2 / d^2)) and the full step is kept. ``residual(x, idx)`` gives the
-    whitened residuals of the batch rows idx at x; only rows still searching are
-    evaluated."""
-
-    def cost(idx, x, w=None):
-        e = x - prior_x[idx]
-        w = residual(x, idx) if w is None else w
-        return np.einsum("bi,bij,bj->b", e, prior_information[idx], e) + np.sum(w * w, -1)
-
-    untrusted = np.flatnonzero(mahalanobis2 > _TRUSTED_STEP**2)
-    if untrusted.size == 0:
-        return x0 + step
-    all_rows = np.arange(x0.shape[0])
-    c0 = cost(all_rows, x0, whitened0)
-    alpha = np.ones(x0.shape[0])
-    search = untrusted[cost(untrusted, x0[untrusted] + step[untrusted]) > c0[untrusted]]
-    trial = 0.5
-    for _ in range(_HALVINGS):
+def _damped(x, cost, offset, step, mahalanobis2, prior_information, residual):
+    """The step length alpha per batch row and the MAP cost there. At x (``cost``, and
+    ``offset`` = x - prior), of the trials alpha = 1 (if the step is at least
+    ``_ITERATION_TOLERANCE`` long), 1/2, ..., 2^-``_HALVINGS`` (those at least
+    ``_DAMPED_STEP`` long), the first whose x + alpha * step lowers the cost by
+    ``_SUFFICIENT_DECREASE`` of what the linearised cost predicts ((2 alpha - alpha^2)
+    times the step's squared Mahalanobis length ``mahalanobis2``); where none does, the
+    one that lowers it most; 0 where none lowers it. The Gauss-Newton fixed point is not
+    the minimum of the cost (the Jacobian is softened and leaves out how the noise varies
+    with the distance): near it even a short full step can go uphill. ``residual(x, idx)``
+    gives the whitened residuals of the batch rows idx at x; only rows still searching
+    are evaluated."""
+    # The prior term along the step: |offset + alpha step|^2_{P^-1} = a + alpha (b + alpha c).
+    weighted = (prior_information @ step[..., None])[..., 0]
+    a = np.sum(offset * (prior_information @ offset[..., None])[..., 0], -1)
+    b, c = 2.0 * np.sum(offset * weighted, -1), np.sum(step * weighted, -1)
+    alpha, best = np.zeros(step.shape[0]), cost.copy()
+    search = np.flatnonzero(mahalanobis2 >= _ITERATION_TOLERANCE**2)
+    trial = 1.0
+    for _ in range(_HALVINGS + 1):
         if search.size == 0:
             break
-        better = cost(search, x0[search] + trial * step[search]) <= c0[search]
-        alpha[search[better]] = trial
-        search, trial = search[~better], 0.5 * trial
-    return x0 + alpha[:, None] * step
+        w = residual(x[search] + trial * step[search], search)
+        trial_cost = a[search] + trial * (b[search] + trial * c[search]) + np.sum(w * w, -1)
+        predicted = (2.0 - trial) * trial * mahalanobis2[search]
+        enough = cost[search] - trial_cost >= _SUFFICIENT_DECREASE * predicted
+        taken = enough | (trial_cost < best[search])
+        alpha[search[taken]], best[search[taken]] = trial, trial_cost[taken]
+        trial *= 0.5
+        search = search[~enough & (trial**2 * mahalanobis2[search] >= _DAMPED_STEP**2)]
+    return alpha, best
 
 
 def compressed(Lambda: np.ndarray, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
