@@ -19,11 +19,10 @@ from safetrack.sim.metrics import TIMING_COLUMNS
 from safetrack.team.launch import run_team
 from safetrack.team.zenoh_transport import ZenohTransport
 
-pytest.importorskip("zenoh")
-
 # The step timeout of runs compared with the memory transport: a robot late under a loaded
-# machine would get zero input and the numbers would differ for no fault of the transport.
-EQUAL_TIMEOUT = 10.0
+# machine would miss its answer and the numbers would differ for no fault of the
+# transport. A run that keeps time waits for no timeout, so a long one costs nothing.
+EQUAL_TIMEOUT = 60.0
 
 
 def port_is_free(endpoint):
@@ -40,13 +39,29 @@ def numeric(rows):
     return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in rows]
 
 
+def how_it_ran(run, transport) -> str:
+    """What a failed comparison needs to tell a transport's fault from the node's: the
+    steps with a timeout or a dropped record, the faults, how the run ended."""
+    keys = ("timeouts", "records_rejected", "replies_rejected", "inputs_clipped")
+    troubled = [
+        {"step": row["step"], **{k: row[k] for k in keys if row.get(k)}}
+        for row in run.network
+        if any(row.get(k) for k in keys)
+    ]
+    return (
+        f"steps with trouble {troubled}; faults {run.team.get('faults')}; "
+        f"ended {run.team.get('ended')}; world rejected {dict(transport.rejected)}; "
+        f"unacknowledged deaths {transport.unacknowledged}"
+    )
+
+
 def test_zenoh_gives_the_memory_numbers_with_loss_and_a_kill():
     data = load_scenario("paper-n5m5", steps=10, loss=0.1).model_dump(mode="json")
     scenario = Scenario.model_validate({**data, "failures": [{"robot": 2, "step": 5}]})
     memory = run_team(scenario)
     transport = ZenohTransport(step_timeout=EQUAL_TIMEOUT)
     zenoh_run = run_team(scenario, transport=transport)
-    assert numeric(zenoh_run.metrics) == numeric(memory.metrics)
+    assert numeric(zenoh_run.metrics) == numeric(memory.metrics), how_it_ran(zenoh_run, transport)
     np.testing.assert_array_equal(zenoh_run.true_robots, memory.true_robots)
     (fault,) = zenoh_run.team["faults"]
     assert fault["robot"] == 2 and fault["step"] == 5 and fault["noticed_s"] < 1.5
@@ -139,7 +154,7 @@ def test_consensus_and_parallel_give_the_memory_numbers_over_zenoh(extra):
     memory = run_team(scenario)
     transport = ZenohTransport(step_timeout=EQUAL_TIMEOUT)
     zenoh_run = run_team(scenario, transport=transport)
-    assert numeric(zenoh_run.metrics) == numeric(memory.metrics)
+    assert numeric(zenoh_run.metrics) == numeric(memory.metrics), how_it_ran(zenoh_run, transport)
     # Wall times, and the world <-> robot traffic, differ.
     wall = ("step_wall_ms", "transport_bytes", "compute_ms_median", "compute_ms_max")
     assert [{k: v for k, v in r.items() if k not in wall} for r in zenoh_run.network] == [
