@@ -13,7 +13,7 @@ import difflib
 import json
 import typing
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, NoReturn, TypeAlias
 
 import numpy as np
 from pydantic import (
@@ -205,18 +205,22 @@ def _union(message: str, **members: Any) -> Any:
 # The union tags above appear in an error's location; messages leave them out.
 _UNION_TAGS = ("number", "list", "mapping")
 
-Positions = _union(
-    "must be a list of [x, y] positions, or a layout mapping "
-    "{layout: circle | line | grid | uniform, count: K, ...}",
-    list=list[list[float]],
-    mapping=LayoutConfig,
-)
-# A covariance: a scalar s (s I), a 2 x 2 block (repeated per body) or the full matrix.
-Covariance = _union(
-    "must be a positive number (s I), a 2 x 2 matrix or the full matrix",
-    number=PositiveFloat,
-    list=list[list[float]],
-)
+if TYPE_CHECKING:  # what a validated field holds (the runtime unions tag their members)
+    Positions: TypeAlias = list[list[float]] | LayoutConfig
+    Covariance: TypeAlias = float | list[list[float]]
+else:
+    Positions = _union(
+        "must be a list of [x, y] positions, or a layout mapping "
+        "{layout: circle | line | grid | uniform, count: K, ...}",
+        list=list[list[float]],
+        mapping=LayoutConfig,
+    )
+    # A covariance: a scalar s (s I), a 2 x 2 block (repeated per body) or the full matrix.
+    Covariance = _union(
+        "must be a positive number (s I), a 2 x 2 matrix or the full matrix",
+        number=PositiveFloat,
+        list=list[list[float]],
+    )
 
 
 def position_count(spec: Positions) -> int:
@@ -527,7 +531,7 @@ class ProblemFile(Strict):
     robots: RobotSnapshot
     targets: TargetSnapshot
     # A factory, not an instance: pydantic deep-copies an unhashable default on every
-    # validation, which cost a planning request (safetrack serve) 0.1 ms.
+    # validation, a cost every planning request (safetrack serve) would pay.
     model: ModelConfig = Field(default_factory=ModelConfig)
     planner: PlannerConfig
     seed: Annotated[int, Field(ge=0)] = 0
@@ -566,7 +570,9 @@ def _known_keys(schema: type[BaseModel], path: list) -> list[str]:
         if isinstance(part, int):
             continue  # an index into a list: the schema of its items is found below
         model = _model_in(current)
-        field = model.model_fields.get(part) if model else None
+        if model is None:
+            return []
+        field = model.model_fields.get(part)
         if field is None:
             field = next((f for f in model.model_fields.values() if f.alias == part), None)
         if field is None:
@@ -690,13 +696,13 @@ def _check_unique_keys(loader: Any, root: Any) -> None:
 
     merge = "tag:yaml.org,2002:merge"
     visited: set[int] = set()  # an alias shares its anchor's node; anchors may recurse
-    todo = [(root, ())]
+    todo: list[tuple[Any, tuple]] = [(root, ())]
     while todo:
         node, path = todo.pop()
         if id(node) in visited:
             continue
         visited.add(id(node))
-        children = []
+        children: list[tuple[Any, tuple]] = []
         if isinstance(node, yaml.MappingNode):
             first_line: dict = {}
             for key_node, value_node in node.value:
@@ -786,7 +792,7 @@ def load_scenario(source: str | Path, **overrides: Any) -> Scenario:
 def check_scenario(scenario: Scenario, where: str) -> None:
     """Checks across fields; InputError naming the field."""
 
-    def fail(message: str) -> None:
+    def fail(message: str) -> NoReturn:
         raise InputError(f"{where}: {message}")
 
     for name, spec in (

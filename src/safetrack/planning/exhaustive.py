@@ -42,10 +42,12 @@ class ExhaustivePlanner(Planner):
                     values,
                     row,
                 )
-        indices = np.unravel_index(best_index, (c,) * n)
+        if best_values is None:  # every value NaN: no combination compares as best
+            raise PlanningError("exhaustive: no combination of candidates has a finite f")
+        chosen = np.unravel_index(best_index, (c,) * n)
         return PlanResult(
             planner=self.name,
-            controls=U[list(indices)],
+            controls=U[list(chosen)],
             objective=float(best_values.total[best_row]),
             trace_robots=float(best_values.trace_robots[best_row]),
             trace_targets=float(best_values.trace_targets[best_row]),

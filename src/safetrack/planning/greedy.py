@@ -12,8 +12,8 @@ from safetrack.planning.objective import ObjectiveValues
 from safetrack.planning.reference import ekf_objective
 
 # From this many robots a finite sensing range makes greedy's rounds local: below, the
-# whole rounds in compiled code are faster (`safetrack bench --sections greedy-range`:
-# N = 25, local 3.7 ms against whole 1.8 ms; N = 50, 6.9 against 11.8 ms).
+# whole rounds in compiled code are faster (`safetrack bench --sections greedy-range`
+# measures both sides of the crossing).
 LOCAL_FROM = 40
 
 
@@ -194,7 +194,11 @@ def _local_rounds(problem, fixed, order) -> tuple[np.ndarray, ObjectiveValues]:
     standing = objective.target_pair_information(xhat) if len(deciding) < n else None
     posterior = objective.target_prior_information.copy()
     for i in range(n):
-        here = information[i][c] if i in deciding else standing[i, near_targets[i]]
+        if i in deciding:
+            here = information[i][c]
+        else:
+            assert standing is not None  # (computed whenever a robot does not decide)
+            here = standing[i, near_targets[i]]
         posterior[near_targets[i]] += here
     moving = objective.fixed_robot_trace is None
     if moving:
@@ -294,13 +298,16 @@ def colour_order(colours: np.ndarray) -> np.ndarray:
     return np.lexsort((np.arange(colours.size), colours))
 
 
-def colour_turns(positions: np.ndarray, distance: float) -> tuple[np.ndarray, list[list[int]]]:
+def colour_turns(
+    positions: np.ndarray, distance: float | None
+) -> tuple[np.ndarray, list[list[int]]]:
     """Colour-parallel greedy's schedule on estimated positions (N, 2): the colours, and
     per robot the robots it waits for, in colour order: those it interacts with (within
     ``distance``) of lower colours."""
     colours = interaction_colours(positions, distance)
     gap = positions[:, None] - positions[None]
-    near = np.einsum("ijk,ijk->ij", gap, gap) <= distance**2
+    squared = np.einsum("ijk,ijk->ij", gap, gap)
+    near = squared <= distance**2 if distance is not None else np.ones(squared.shape, bool)
     order = colour_order(colours)
     earlier = [
         [int(k) for k in order if near[i, k] and colours[k] < colours[i]]

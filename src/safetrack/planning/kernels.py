@@ -1,11 +1,12 @@
 """The objective's small dense linear algebra, in two forms behind one interface.
 
 - **compiled** [default] (:mod:`safetrack.planning.compiled`, numba): a greedy round is
-  one compiled call, for the decisions of a closed loop (greedy at N = M = 10: 0.5 ms).
-  Its price is paid once per process: importing numba and starting its LLVM back end
-  take about 1.1 s before the first call, even with the compiled code cached on disk.
+  one compiled call, for the decisions of a closed loop. Its price is paid once per
+  process: importing numba and starting its LLVM back end take a second or so before the
+  first call, even with the compiled code cached on disk (`safetrack bench --sections
+  cold-plan`).
 - **numpy**: the same quantities batched over the candidates with numpy's LAPACK, no
-  compiler: a few milliseconds per decision at N = 10, and nothing to start. A process
+  compiler: slower per decision, and nothing to start. A process
   that plans once (``safetrack plan`` on a small team) is faster this way.
 
 ``use("numpy" | "compiled")`` selects the form; both give the same answers (tests pin

@@ -25,7 +25,7 @@ try:
     from pydrake.math import inv as drake_inv
     from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
 except ImportError:  # the `nlp` extra is not installed
-    MathematicalProgram = None
+    MathematicalProgram = None  # type: ignore[misc, assignment]
 
 
 def _autodiff_trace_inverse(Lambda: np.ndarray) -> np.ndarray:
@@ -62,7 +62,7 @@ class _NLPPlanner(Planner):
                 )
         guess = self._initial_guess(problem, rng)
         solver = IpoptSolver() if self.config.solver == "ipopt" else SnoptSolver()
-        solution = solver.Solve(program, guess.ravel(), None)
+        solution = solver.Solve(program, guess.ravel(), None)  # type: ignore[arg-type]
         controls = np.asarray(solution.GetSolution(u), dtype=float).reshape(n, 2)
         status = PlanStatus.SOLVED if solution.is_success() else PlanStatus.FAILED
         if not np.all(np.isfinite(controls)):
