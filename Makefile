@@ -3,7 +3,7 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 PIP     := $(PY) -m pip install --quiet --disable-pip-version-check
 
-.PHONY: demo test lint mutation clean
+.PHONY: demo test quick lint mutation clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -17,10 +17,17 @@ test: $(PY)
 	$(PIP) -e '.[all,dev]'
 	$(PY) -m pytest -q
 
+# Every test but those marked slow (real processes, Zenoh sessions, whole bench sections).
+quick: $(PY)
+	$(PIP) -e '.[all,dev]'
+	$(PY) -m pytest -q -m "not slow"
+
+# Lint, format and types ([tool.mypy] in pyproject.toml names the modules checked).
 lint: $(PY)
-	$(PIP) 'ruff>=0.5'
+	$(PIP) -e . 'ruff>=0.5' 'mypy>=1.10' 'types-PyYAML>=6.0'
 	$(VENV)/bin/ruff check src tests examples
 	$(VENV)/bin/ruff format --check src tests examples
+	$(VENV)/bin/mypy
 
 # Mutation testing of the core modules ([tool.mutmut] in pyproject.toml); not in CI: it
 # takes a while. `mutmut results` lists the survivors, `mutmut show NAME` one of them.

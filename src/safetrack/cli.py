@@ -17,8 +17,8 @@ import numpy as np
 from safetrack.errors import InputError
 
 # `safetrack plan` makes one decision: up to this many robots the numpy kernels take less
-# than the ~1.1 s a fresh process needs to start numba (`safetrack bench --sections
-# cold-plan`; greedy with the numpy kernels: 3 ms at N = 10, 58 ms at N = 50).
+# than a fresh process needs to start numba (`safetrack bench --sections cold-plan`
+# measures both).
 ONE_DECISION_NUMPY_UP_TO = 50
 
 

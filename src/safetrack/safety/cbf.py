@@ -156,7 +156,7 @@ class SafetyFilter:
     Connectivity is shared the same way, link by link, once the joint row has planned
     :math:`\hat p + u` (``filter(..., own=i)``): a robot that counted on its neighbours
     following its plan could leave them, and it did when their filters covered other
-    robots than its own (measured: paper-n4m5 under consensus fell apart). Let
+    robots than its own (paper-n4m5 under consensus fell apart). Let
     :math:`D_{ij}` be the planned length of link ij plus the largest stretch s in
     [0, 2 u_max] at which the planned graph, every link s longer, keeps lambda_2 at or above
     what the plan must keep. Robot i then moves so that
@@ -382,9 +382,9 @@ class SafetyFilter:
         top = 2.0 * self.u_max
         # Outside the safe set (lambda_2 below eps) the robots' plans, made on different
         # beliefs, may each drop a different link of a graph that has none to spare: each
-        # plan kept the team connected through links another plan dropped (measured:
-        # team-n20m20-range, target pass, L = 10, step 3: four links broke at once, the
-        # true team split). There no robot drops a link of the graph it plans on now: each
+        # plan kept the team connected through links another plan dropped (seen in
+        # team-n20m20-range with the target pass at L = 10: several links broke at once and
+        # the true team split). There no robot drops a link of the graph it plans on now: each
         # stays within its budget or r_c - m, which holds it while the estimates are
         # within their margins.
         recovering = required < self.config.eps
@@ -407,8 +407,8 @@ class SafetyFilter:
         # A link the budget keeps stays within r_c - m (the margin of its estimate), or no
         # longer than now where it is longer already: on the nominal graph (margins 0) the
         # budget would otherwise take it to r_c, and the estimate's error past it
-        # (measured: team-n20m20-range, L = 10, a robot recovering on the nominal graph
-        # and its neighbours on the pessimistic one broke both its links in one step).
+        # (seen in team-n20m20-range at L = 10: a robot recovering on the nominal graph and
+        # its neighbours on the pessimistic one broke both its links in one step).
         budget = np.minimum(budget, np.maximum(comm_range - m[own, others], now))
         k = len(others)
         gains = np.zeros((k, 2, 2))
@@ -428,8 +428,8 @@ class SafetyFilter:
         kept = status is QPStatus.SOLVED
         if status is QPStatus.RELAXED and np.any(budget < now):
             # Its shares cannot all hold: two budgets below their links' lengths can ask
-            # for opposite moves (measured: team-n20m20-range, the paper's target update,
-            # L = 10, step 4: relaxed by 0.85 m, and a link broke). It then gives up the
+            # for opposite moves (seen in team-n20m20-range with the paper's target update
+            # at L = 10: the relaxed rows broke a link). It then gives up the
             # plan's lambda_2 for what it can keep alone: each link no longer than the
             # longer of its budget and its length now, which u_i = 0 meets (as it does the
             # collision shares, when safe now). Reported as relaxed: the plan's rows were

@@ -7,12 +7,12 @@ are small (2R x 2R for the R robots near it, a few tens of rows), so numpy's per
 cost, not arithmetic, set the time: a neighbour took some 25 numpy calls. Here the
 gathering, the products and the scattered additions are one call each; the products are
 BLAS gemm as numpy's, and the solve stays LAPACK's gesv, called from scipy (numba's own
-``np.linalg.solve`` takes 5 s to compile), so the results are numpy's bit for bit. The
+``np.linalg.solve`` takes long to compile), so the results are numpy's bit for bit. The
 formulas and the papers they come from are in :mod:`safetrack.team.consensus`; tests pin
 the marginal to its definition (the inverse of the covariance's sub-block).
 
 ``cache=True`` keeps the compiled code beside the module: only the first use on a
-machine compiles (about 4 s); a node loads it in its warm-up, before the clock starts
+machine compiles; a node loads it in its warm-up, before the clock starts
 (``consensus.warm_up``).
 """
 
