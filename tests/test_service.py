@@ -21,6 +21,8 @@ from safetrack.cli import main
 from safetrack.service import QUEUE, request
 from safetrack.team.zenoh_transport import free_port, session_config
 
+pytestmark = pytest.mark.slow  # real service processes over Zenoh
+
 ROOT = Path(__file__).parents[1]
 PROBLEM = ROOT / "examples" / "plan-n10m10.json"
 

@@ -19,6 +19,8 @@ from safetrack.sim.metrics import TIMING_COLUMNS
 from safetrack.team.launch import run_team
 from safetrack.team.zenoh_transport import ZenohTransport
 
+pytestmark = pytest.mark.slow  # real robot processes over Zenoh
+
 # The step timeout of runs compared with the memory transport: a robot late under a loaded
 # machine would miss its answer and the numbers would differ for no fault of the
 # transport. A run that keeps time waits for no timeout, so a long one costs nothing.

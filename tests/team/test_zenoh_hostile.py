@@ -14,6 +14,7 @@ from pathlib import Path
 
 import msgpack
 import numpy as np
+import pytest
 import zenoh
 from team.test_zenoh import EQUAL_TIMEOUT, numeric, port_is_free
 
@@ -21,6 +22,8 @@ from safetrack.config import load_scenario
 from safetrack.team.launch import run_team
 from safetrack.team.messages import Action, EndPhase, Packet, Report, Round, Stop, encode
 from safetrack.team.zenoh_transport import ZenohTransport, frame, session_config, unframe
+
+pytestmark = pytest.mark.slow  # real robot processes over Zenoh
 
 SCENARIO = load_scenario("paper-n4m5", steps=6)
 
