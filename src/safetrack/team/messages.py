@@ -1,13 +1,46 @@
 """Every message of team mode, as plain versioned records (reference 7.1).
 
-A record is a frozen dataclass; on the wire it is a msgpack map with its fields by name
-plus ``kind`` (the record's name) and ``v`` (:data:`VERSION`). Field values are only
-integers, floats (IEEE doubles, so numbers round-trip exactly), strings, booleans, nil,
-lists and maps: a node can be written in another language from this file alone. Never
-pickle. Units: metres, metres per step, radians; ``step`` counts planning steps (row t of
-metrics.csv), robots are named by their index in the scenario (``robot``/``origin``).
+This docstring is the protocol: a node can be written in another language from it alone.
+tests/data/messages/ holds one encoded record of each kind (tests/team/test_golden.py
+builds the same records from explicit values and checks them byte for byte).
 
-Between the robots (carried by the radio, counted in network.csv):
+Encoding
+--------
+A record is a frozen dataclass; on the wire it is a msgpack map with ``kind`` (the
+record's name) and ``v`` (:data:`VERSION`) first, then its fields by name in the order
+they are declared below. Field values are only integers, floats (IEEE doubles, always
+packed as 64-bit floats, so numbers round-trip exactly), strings, booleans, nil, lists,
+maps and arrays (below). Never pickle. A field with a default may be left out; the
+encoder always writes it. Units: metres, metres per step, radians; ``step`` counts
+planning steps (row t of metrics.csv), robots are named by their index in the scenario
+(``robot``/``origin``).
+
+An array is a map ``{"dtype": "<f8", "shape": [...], "data": <bytes>}``: little-endian
+IEEE doubles in C order, 1 to :data:`MAX_DIMS` dimensions. The fields that hold
+information matrices (``Consensus.prior_robots``, ``novel_robots``, ``prior_targets``,
+``novel_targets``, ``novel_fixes``) add ``"symmetric": true``, and ``data`` holds only the
+upper triangle of each trailing n x n matrix, row by row (all the triangles one after the
+other). A mostly-zero symmetric array (novel information: a robot's readings inform only
+the bodies it measured) adds ``"index"``: little-endian uint32 positions in that sequence
+of triangles, and ``data`` holds only the entries there (every other entry is zero); the
+encoder indexes an array when 12 bytes per nonzero entry (an index and a double) are
+fewer than 8 per entry, and keeps -0.0 as an entry. Report's covariances are sent whole.
+
+Decoding refuses (:class:`MessageError`, one line naming the check) a payload over
+:data:`MAX_PAYLOAD` bytes or not msgpack; a map whose ``v`` is not :data:`VERSION` or
+whose ``kind`` is not a record below; a record of a kind not allowed where it is (the
+world's events and the nodes' answers each on their own keys; inside ``inbox`` and
+``records`` only the records between robots, inside ``readings`` only a Packet, and none
+nested further); an unknown field or a missing one without a default; a value not of its
+field's type (an integer is never a boolean; a float field takes an integer, as other
+encoders may pack an integral float; numbers inside lists must be finite, a lone float
+such as a failed solve's slack may be NaN); an array whose bytes do not match its shape,
+with entries that are not finite, over :data:`MAX_ARRAY` doubles, or symmetric with a side
+over :data:`MAX_SIDE`; and a payload whose arrays hold more than :data:`MAX_DECODED`
+doubles in all (an indexed array's bytes say little of its size).
+
+Between the robots (carried by the radio, counted in network.csv)
+-----------------------------------------------------------------
 
 - :class:`Packet` -- one robot's measurements of one step and the input it applied in
   that step (its odometry): ``gps`` [x, y] or nil (no fix), ``robot_ids`` and ``robot_z``
@@ -19,29 +52,47 @@ Between the robots (carried by the radio, counted in network.csv):
   decides after the interacting robots with a smaller (colour, robot) pair).
 - :class:`Consensus` -- a robot's information pairs in consensus round ``round``
   (``team.estimation: consensus``, :mod:`safetrack.team.consensus`): ``members`` (the
-  robots of its robot block, in state order), ``degree`` (robots it heard in its last
-  round), the prior and novel pairs of the robot block and of every target, the weighted
-  GPS fixes kept apart from the robot block's novel pair (``novel_fixes``: one 2 x 2
-  information block and 2-vector per robot of its block), and the
-  weight of each robot's novel information (``weight_robots``, ``weights``) and the
-  targets that robot's readings measured (``observed``, ids; a target's novel pair is
-  counted with the largest weight among them, see :func:`consensus.target_omegas`), and
-  with ``team.consensus_novel: packed`` that weight target by target
-  (``target_weights``, one row per ``weight_robots`` entry, one column per target; no
-  rows otherwise). With ``team.consensus_lag`` K a robot's round 1 also sends the states
-  of its last K steps, ``lag`` = how many steps back (0: this step's), the oldest with
-  its prior pairs and the others with empty ones. Matrices and vectors are arrays
-  (below).
+  robots of its robot block, in state order), ``targets`` (likewise for its targets),
+  ``degree`` (robots it heard in its last round), the prior and novel pairs of the robot
+  block and of every target, the weighted GPS fixes kept apart from the robot block's
+  novel pair (``novel_fixes``: one 2 x 2 information block and 2-vector per robot of its
+  block), and the weight of each robot's novel information (``weight_robots``,
+  ``weights``) and the targets that robot's readings measured (``observed``, ids; a
+  target's novel pair is counted with the largest weight among them, see
+  :func:`consensus.target_omegas`), and with ``team.consensus_novel: packed`` that weight
+  target by target (``target_weights``, one row per ``weight_robots`` entry, one column
+  per target; no rows otherwise). With ``team.consensus_lag`` K a robot's round 1 also
+  sends the states of its last K steps, ``lag`` = how many steps back (0: this step's),
+  the oldest with its prior pairs and the others with empty ones. Matrices and vectors
+  are arrays.
 
-An array is a map ``{"dtype": "<f8", "shape": [...], "data": <bytes>}``: little-endian
-IEEE doubles in C order; with ``"symmetric": true`` (the information matrices) ``data``
-holds only the upper triangle of each trailing n x n matrix, row by row (all the
-triangles one after the other). A mostly-zero symmetric array (novel information: a
-robot's readings inform only the bodies it measured) adds ``"index"``: little-endian
-uint32 positions in that sequence of triangles, and ``data`` holds only the entries
-there (every other entry is zero).
+Relaying (reference 7.2, 7.4). A robot broadcasts once per sub-round; the radio delivers
+the broadcast to every live robot within ``safety.comm_range`` (true distance) unless a
+seeded draw drops it. Of what it receives a robot keeps only records of the current step
+from robots it holds (its ``members``) that pass the checks of :mod:`safetrack.team.checks`
+(else dropped and counted ``bad record``), and of those only the first Packet, Choice and
+Turn of each origin; each kept record is relayed once, in its next sub-round:
 
-Between the world (simulation only) and one robot node, in order each step:
+- a Packet by every robot that holds its origin (under consensus a Packet carries only
+  the input: no fix, no readings; with ``team.horizon`` a robot holds, and so relays,
+  only the robots within its horizon);
+- a Choice by every robot under ``sequential``; under ``parallel`` only by a robot whose
+  own estimate puts the Choice's origin within the interaction distance D of itself
+  (reference 7.4), and a Turn likewise;
+- a Consensus never: each round averages what the neighbours themselves sent (one hop a
+  round).
+
+A record so moves one hop a sub-round, and a phase's sub-rounds bound its hops: the world
+ends a phase when no robot has anything left to send (and, planning, every robot has
+decided) or after ``team.max_hops`` (default: live robots - 1, at least 1) estimation
+sub-rounds, ``team.consensus_rounds`` consensus sub-rounds (twice as many with
+``team.consensus_target_pass``), or 1 + live robots x that hop bound planning sub-rounds
+(1 under ``replicated``). What the last sub-round of the estimation phase delivers is the
+first consensus round's inbox; the last deliveries of a step's phase come in its
+:class:`EndPhase`.
+
+Between the world (simulation only) and one robot node, in order each step
+--------------------------------------------------------------------------
 
 1. :class:`Round` ``phase="plan"``, ``round`` = 1, 2, ...: what the radio delivered in
    the previous sub-round (``inbox``); the node answers :class:`Broadcast` (what it sends
@@ -59,8 +110,31 @@ Between the world (simulation only) and one robot node, in order each step:
 Before the first step :class:`Briefing` (the mission: scenario, the common prior, the
 team), then, unless ``scenario.sense_before_moving`` is off, step 0: items 3 and 4 alone
 (the measurement before the first move, reference 1; the node updates without predicting);
-:class:`Lost` whenever membership says a robot is gone (answered by :class:`Ack`);
-:class:`Stop` at the end.
+:class:`Lost` whenever membership says a robot is gone (answered by :class:`Ack`; the
+node drops the robot at its next step's first planning round); :class:`Stop` at the end.
+The order of these events is the state machine of :mod:`safetrack.team.protocol`.
+
+Versions
+--------
+A node accepts records of its own version only. What each version changed:
+
+1. Packet, Choice; Briefing, Round, EndPhase, Sensed, Lost, Stop; Broadcast, Action,
+   Report (its belief as nested lists), Ack.
+2. Report: ``gps_used`` per member and ``gps_rejected``, the GPS screen (reference 8).
+3. Turn and Consensus (``team.planning: parallel``, ``team.estimation: consensus``);
+   phase ``"consensus"``; Action ``colours``; arrays as maps of bytes. Later in version 3,
+   without a number of their own: Consensus and Report ``targets`` (``team.horizon``),
+   Report ``gps_rejected`` per member (it had been one count), and the information
+   matrices as upper triangles (``"symmetric"``).
+4. Mostly-zero symmetric arrays indexed (``"index"``).
+5. Consensus ``observed``.
+6. Consensus ``novel_fixes``, ``novel_fixes_vector``.
+7. Consensus ``target_weights``.
+8. Consensus ``lag``.
+9. Report's belief as arrays and Report ``rejected``; every field checked against its
+   type, records nested only where and as deep as above, arrays bounded. Later in
+   version 9: the bounds :data:`MAX_SIDE` and :data:`MAX_DECODED` (a record within them
+   decodes as before).
 """
 
 from __future__ import annotations
@@ -78,10 +152,7 @@ import numpy as np
 
 from safetrack.errors import SafetrackError
 
-# 2: Report carries the GPS screen (reference 8); 3: Consensus, Turn, arrays (7.4);
-# 4: sparse symmetric arrays; 8: Consensus.lag; 9: Report.rejected, Report's belief as
-# arrays, every field type-checked
-VERSION = 9
+VERSION = 9  # what each version changed: the module docstring's "Versions"
 
 
 class MessageError(SafetrackError):
@@ -166,7 +237,7 @@ class Round:
     step: int
     phase: str  # "plan" | "estimate" | "consensus"
     round: int  # 1, 2, ...
-    inbox: list = field(default_factory=list)  # Packets and Choices, in delivery order
+    inbox: list = field(default_factory=list)  # records between robots, in delivery order
 
 
 @dataclass(frozen=True)
@@ -198,7 +269,7 @@ class Broadcast:
     step: int
     phase: str
     round: int
-    records: list  # Packets or Choices this robot sends in this sub-round
+    records: list  # records between robots it sends in this sub-round (its own, relayed)
     done: bool  # nothing left to send, and (planning) its own decision made
 
 
@@ -288,6 +359,7 @@ _SYMMETRIC = {"prior_robots", "novel_robots", "prior_targets", "novel_targets", 
 
 
 _INDEX = "<u4"
+_ARRAY_KEYS = frozenset({"dtype", "shape", "data", "symmetric", "index"})
 
 
 @lru_cache(maxsize=16)
@@ -320,8 +392,8 @@ def _array_from_wire(value: Any, budget: list[int]) -> np.ndarray:
     finite entries only."""
     if not isinstance(value, dict) or value.get("dtype") != _DTYPE:
         raise MessageError(f"not an array of {_DTYPE}: {type(value).__name__}")
-    if not set(value) <= {"dtype", "shape", "data", "symmetric", "index"}:
-        raise MessageError(f"array: unknown keys {sorted(set(value) - {'dtype', 'shape'})}")
+    if not set(value) <= _ARRAY_KEYS:
+        raise MessageError(f"array: unknown keys {sorted(set(value) - _ARRAY_KEYS, key=str)}")
     shape, data, symmetric = value.get("shape"), value.get("data"), value.get("symmetric", False)
     if (
         not isinstance(shape, list)
@@ -372,10 +444,6 @@ def _array_from_wire(value: Any, budget: list[int]) -> np.ndarray:
     if not np.isfinite(out).all():
         raise MessageError("array: entries must be finite")
     return out
-
-
-def _array_fields(cls) -> set[str]:
-    return {f.name for f in dataclasses.fields(cls) if f.type == "np.ndarray"}
 
 
 def to_wire(record: Any) -> dict:
