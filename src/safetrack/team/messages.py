@@ -405,7 +405,7 @@ def _array_from_wire(value: Any, budget: list[int]) -> np.ndarray:
         raise MessageError("array: data must be bytes, symmetric a boolean")
     if math.prod(shape) > MAX_ARRAY:
         raise MessageError(f"array: {math.prod(shape)} entries, more than {MAX_ARRAY}")
-    if symmetric and (len(shape) < 2 or shape[-1] > MAX_SIDE):
+    if symmetric and len(shape) >= 2 and shape[-1] > MAX_SIDE:
         raise MessageError(f"array: a symmetric array's side must be at most {MAX_SIDE}")
     budget[0] -= math.prod(shape)
     if budget[0] < 0:
