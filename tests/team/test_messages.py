@@ -236,6 +236,7 @@ REFUSED = {
     "no version": ({k: v for k, v in wire(CHOICE).items() if k != "v"}, "'Choice' vNone"),
     "version as a string": (_with(CHOICE, v="9"), "'Choice' v9"),
     "version as a boolean": (_with(CHOICE, v=True), "'Choice' vTrue"),
+    "version as a float": (_with(CHOICE, v=9.0), "'Choice' v9.0"),
     "an unknown kind": (_with(CHOICE, kind="Teleport"), "'Teleport' v9"),
     "a field named by bytes": ({**wire(CHOICE), b"origin": 1}, "unknown field b'origin'"),
     # each kind of field

@@ -469,7 +469,8 @@ def from_wire(
     finite; a lone float field (telemetry such as a failed solve's slack) may be NaN."""
     if (
         not isinstance(data, dict)
-        or data.get("v") != VERSION
+        or type(data.get("v")) is not int  # (9.0 and True compare equal to ints)
+        or data["v"] != VERSION
         or not isinstance(data.get("kind"), str)
         or data["kind"] not in RECORDS
     ):

@@ -1,0 +1,113 @@
+"""`safetrack bench --sections association`: the exact JPDA marginals per scan, timed and
+checked against the sum over every joint event and against Stone Soup's JPDA and
+JPDAwithEHM2 (the `dev` extra) on the same weights."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from safetrack.estimation.association import gate_threshold, jpda, jpda_enumerated
+
+AREA = 50.0  # m, the side of the square the tracks and the clutter lie in
+SIGMA = 1.0  # m, a detection's standard deviation per axis
+P_DETECT, GATE, EXISTENCE = 0.9, 0.99, 0.9
+
+
+def scan(n_tracks: int, n_clutter: int, rng: np.random.Generator):
+    """One scan's JPDA weights (T, D) and miss weights (T,): tracks' predicted detections
+    uniform in the area, each detected with P_DETECT (Gaussian, SIGMA), n_clutter false
+    alarms uniform over the area, shuffled; gated at GATE."""
+    predicted = rng.uniform(0, AREA, (n_tracks, 2))
+    detected = rng.random(n_tracks) < P_DETECT
+    z = np.concatenate(
+        [
+            predicted[detected] + SIGMA * rng.standard_normal((int(detected.sum()), 2)),
+            rng.uniform(0, AREA, (n_clutter, 2)),
+        ]
+    )
+    z = z[rng.permutation(len(z))]
+    d2 = np.sum((z[None] - predicted[:, None]) ** 2, axis=-1) / SIGMA**2
+    density = max(n_clutter, 1) / AREA**2  # clutter per m^2
+    likelihood = np.exp(-0.5 * d2) / (2 * np.pi * SIGMA**2)
+    weights = np.where(d2 <= gate_threshold(GATE), EXISTENCE * P_DETECT * likelihood / density, 0)
+    miss = np.full(n_tracks, 1 - EXISTENCE * P_DETECT * GATE)
+    return weights, miss
+
+
+def _median_ms(function, scans, repeats: int = 1) -> tuple[float, list]:
+    times, out = [], []
+    for weights, miss in scans:
+        best = np.inf
+        for _ in range(repeats):
+            start = time.perf_counter()
+            result = function(weights, miss)
+            best = min(best, time.perf_counter() - start)
+        times.append(best)
+        out.append(result)
+    return 1e3 * float(np.median(times)), out
+
+
+def bench_association(
+    tracks=(5, 10, 20, 50), clutter=(0, 10, 30), scans: int = 20, seed: int = 0
+) -> list[dict]:
+    """Per (tracks, clutter): the median time per scan of :func:`jpda`, the largest
+    difference from the sum over every joint event (up to 10 tracks) and from Stone Soup's
+    marginals, and Stone Soup's median times (its JPDA up to 10 tracks: it enumerates
+    every joint event)."""
+    from safetrack.experiments.stone_soup import stone_soup_jpda
+
+    rows = []
+    for n_tracks in tracks:
+        for n_clutter in clutter:
+            rng = np.random.default_rng([seed, n_tracks, n_clutter])
+            batch = [scan(n_tracks, n_clutter, rng) for _ in range(scans)]
+            ms, ours = _median_ms(jpda, batch, repeats=3)
+            row = {
+                "section": "association",
+                "tracks": n_tracks,
+                "clutter": n_clutter,
+                "scans": scans,
+                "jpda_ms": ms,
+                "largest_cluster": max(_largest_cluster(w) for w, _ in batch),
+            }
+            if n_tracks <= 10:
+                _, exact = _median_ms(jpda_enumerated, batch)
+                row["vs_enumerated"] = max(float(np.max(np.abs(a - b))) for a, b in zip(ours, exact))
+            for name in ("JPDAwithEHM2", "JPDA"):
+                if name == "JPDA" and n_tracks > 10:
+                    continue
+                theirs_ms, theirs = _median_ms(
+                    lambda w, m, name=name: stone_soup_jpda(name, w, m), batch
+                )
+                row[f"{name}_ms"] = theirs_ms
+                row[f"vs_{name}"] = max(float(np.max(np.abs(a - b))) for a, b in zip(ours, theirs))
+            rows.append(row)
+    return rows
+
+
+def _largest_cluster(weights: np.ndarray) -> int:
+    from safetrack.estimation.association import clusters
+
+    return max((t.size for t, _ in clusters(weights > 0)), default=0)
+
+
+def format_association_rows(rows: list[dict]) -> list[str]:
+    """The section's table, one line per (tracks, clutter)."""
+    lines = [
+        "| tracks | false alarms | largest cluster | jpda ms/scan | JPDAwithEHM2 ms (ratio) "
+        "| JPDA ms (ratio) | max |diff| enumerated / EHM2 / JPDA |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ehm2 = f"{r['JPDAwithEHM2_ms']:.2f} ({r['JPDAwithEHM2_ms'] / r['jpda_ms']:.0f}x)"
+        full = f"{r['JPDA_ms']:.2f} ({r['JPDA_ms'] / r['jpda_ms']:.0f}x)" if "JPDA_ms" in r else "-"
+        diffs = " / ".join(
+            f"{r[k]:.0e}" if k in r else "-" for k in ("vs_enumerated", "vs_JPDAwithEHM2", "vs_JPDA")
+        )
+        lines.append(
+            f"| {r['tracks']} | {r['clutter']} | {r['largest_cluster']} | {r['jpda_ms']:.3f} "
+            f"| {ehm2} | {full} | {diffs} |"
+        )
+    return lines
