@@ -2,21 +2,11 @@
 the sum over every joint event, and against Stone Soup's JPDA and JPDAwithEHM2 fed the
 same weights; the JIPDA existence update."""
 
-import datetime
 import itertools
 import math
 
 import numpy as np
 import pytest
-from stonesoup.base import Property
-from stonesoup.dataassociator.probability import JPDA, JPDAwithEHM2
-from stonesoup.hypothesiser import Hypothesiser
-from stonesoup.types.detection import Detection, MissedDetection
-from stonesoup.types.hypothesis import SingleProbabilityHypothesis
-from stonesoup.types.multihypothesis import MultipleHypothesis
-from stonesoup.types.numeric import Probability
-from stonesoup.types.prediction import GaussianStatePrediction
-from stonesoup.types.track import Track
 
 from safetrack.estimation.association import (
     clusters,
@@ -26,6 +16,7 @@ from safetrack.estimation.association import (
     jpda,
     jpda_enumerated,
 )
+from safetrack.experiments.stone_soup import stone_soup_jpda
 
 
 def scan(rng, n_tracks, n_detections, density=0.3):
@@ -114,62 +105,13 @@ def test_the_existence_of_a_track_follows_its_miss_marginal():
     assert post[2] < 0.9
 
 
-class _Given(Hypothesiser):
-    """A Stone Soup hypothesiser that hands JPDA the weights of a scan as they are."""
-
-    table: dict = Property(doc="each track's MultipleHypothesis")
-
-    def hypothesise(self, track, detections, timestamp, **kwargs):
-        return self.table[track]
-
-
-def given(weights, miss, tracks, detections, timestamp) -> dict:
-    table = {}
-    for t, track in enumerate(tracks):
-        prediction = GaussianStatePrediction(np.zeros((2, 1)), np.eye(2), timestamp=timestamp)
-        hypotheses = [
-            SingleProbabilityHypothesis(
-                prediction, MissedDetection(timestamp=timestamp), Probability(miss[t])
-            )
-        ]
-        for j, detection in enumerate(detections):
-            if weights[t, j] > 0:
-                hypotheses.append(
-                    SingleProbabilityHypothesis(
-                        prediction,
-                        detection,
-                        Probability(weights[t, j]),
-                        measurement_prediction=prediction,
-                    )
-                )
-        table[track] = MultipleHypothesis(hypotheses)
-    return table
-
-
-def stone_soup_marginals(associator, weights, miss):
-    timestamp = datetime.datetime(2026, 1, 1)
-    tracks = [Track() for _ in range(weights.shape[0])]
-    detections = [
-        Detection(np.array([[float(j)], [0.0]]), timestamp=timestamp)
-        for j in range(weights.shape[1])
-    ]
-    hypothesiser = _Given(given(weights, miss, tracks, detections, timestamp))
-    found = associator(hypothesiser=hypothesiser).associate(set(tracks), set(detections), timestamp)
-    beta = np.zeros((len(tracks), len(detections) + 1))
-    for t, track in enumerate(tracks):
-        for hypothesis in found[track]:
-            column = 0 if not hypothesis else 1 + detections.index(hypothesis.measurement)
-            beta[t, column] = float(hypothesis.probability)
-    return beta
-
-
-@pytest.mark.parametrize("associator", [JPDA, JPDAwithEHM2], ids=["JPDA", "JPDAwithEHM2"])
+@pytest.mark.parametrize("associator", ["JPDA", "JPDAwithEHM2"])
 @pytest.mark.parametrize("seed", range(3))
 def test_the_marginals_are_stone_soups(associator, seed):
     rng = np.random.default_rng(seed)
     weights, miss = scan(rng, 6, 8, density=0.35)
     np.testing.assert_allclose(
-        jpda(weights, miss), stone_soup_marginals(associator, weights, miss), atol=1e-9
+        jpda(weights, miss), stone_soup_jpda(associator, weights, miss), atol=1e-9
     )
 
 

@@ -35,8 +35,6 @@ import math
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.sparse import coo_array
-from scipy.sparse.csgraph import connected_components
 from scipy.stats import chi2
 
 
@@ -48,23 +46,41 @@ def gate_threshold(probability: float, dim: int = 2) -> float:
 
 def clusters(valid: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     """The connected components of the gate graph ``valid`` (T, D) that hold a track: each
-    its tracks and its detections, ascending (a track gating nothing is a cluster of its
-    own; a detection no track gates belongs to none)."""
-    n_tracks, n_detections = valid.shape
-    if n_tracks == 0:
-        return []
-    rows, cols = np.nonzero(valid)
-    graph = coo_array(
-        (np.ones(rows.size), (rows, n_tracks + cols)),
-        shape=(n_tracks + n_detections, n_tracks + n_detections),
-    )
-    _, labels = connected_components(graph, directed=False)
+    its tracks and its detections, ascending, in the order of their first track (a track
+    gating nothing is a cluster of its own; a detection no track gates belongs to none)."""
+    valid = np.asarray(valid, dtype=bool)
+    gated = [np.flatnonzero(row).tolist() for row in valid]
     out = []
-    for label in np.unique(labels[:n_tracks]):  # (np.unique: in label order, deterministic)
-        tracks = np.flatnonzero(labels[:n_tracks] == label)
-        detections = np.flatnonzero(labels[n_tracks:] == label)
-        out.append((tracks, detections))
+    for members in _components(gated):
+        detections = sorted({j for t in members for j in gated[t]})
+        out.append((np.array(members, dtype=int), np.array(detections, dtype=int)))
     return out
+
+
+def _components(gated: list[list[int]]) -> list[list[int]]:
+    """Tracks (by index into ``gated``, each its gated detections) joined when they share
+    a detection: union-find, each component ascending, components by their first track."""
+    parent = list(range(len(gated)))
+
+    def root(t: int) -> int:
+        while parent[t] != t:
+            parent[t] = parent[parent[t]]
+            t = parent[t]
+        return t
+
+    owner: dict[int, int] = {}
+    for t, detections in enumerate(gated):
+        for j in detections:
+            if j in owner:
+                a, b = root(owner[j]), root(t)
+                if a != b:
+                    parent[max(a, b)] = min(a, b)
+            else:
+                owner[j] = t
+    groups: dict[int, list[int]] = {}
+    for t in range(len(gated)):
+        groups.setdefault(root(t), []).append(t)
+    return list(groups.values())
 
 
 def _checked(weights: np.ndarray, miss: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -108,64 +124,82 @@ def jpda(weights: np.ndarray, miss: np.ndarray) -> np.ndarray:
     weights, miss = _checked(weights, miss)
     n_tracks, n_detections = weights.shape
     beta = np.zeros((n_tracks, n_detections + 1))
-    for tracks, detections in clusters(weights > 0):
-        if detections.size == 0:
-            beta[tracks, 0] = 1.0
-            continue
-        block = _ehm(weights[np.ix_(tracks, detections)], miss[tracks])
-        beta[tracks, 0] = block[:, 0]
-        beta[np.ix_(tracks, 1 + detections)] = block[:, 1:]
+    valid = weights > 0
+    # A track none of whose detections another track gates is a cluster of its own: the
+    # single-track PDA, in closed form for all of them at once.
+    alone = ~(valid & (valid.sum(axis=0) > 1)).any(axis=1)
+    rows = np.concatenate([miss[alone, None], weights[alone]], axis=1)
+    beta[alone] = rows / rows.sum(axis=1, keepdims=True)
+    rest = np.flatnonzero(~alone).tolist()
+    gated = [np.flatnonzero(valid[t]).tolist() for t in rest]
+    for members in _components(gated):
+        tracks = [rest[k] for k in members]
+        options = [
+            [(j, float(weights[t, j])) for j in gated[k]]
+            for t, k in zip(tracks, members, strict=True)
+        ]
+        missed, chosen = _ehm(options, [float(miss[t]) for t in tracks])
+        for t, p0, row in zip(tracks, missed, chosen, strict=True):
+            beta[t, 0] = p0
+            for j, p in row.items():
+                beta[t, 1 + j] = p
     return beta
 
 
-def _ehm(weights: np.ndarray, miss: np.ndarray) -> np.ndarray:
-    """One cluster's marginals by the hypothesis net: node t holds the detections used by
-    tracks before t that a track from t on can still use (a bit mask), so joint events
-    that differ only in detections no later track gates share their future."""
-    n_tracks, n_detections = weights.shape
+def _ehm(
+    options: list[list[tuple[int, float]]], miss: list[float]
+) -> tuple[list[float], list[dict[int, float]]]:
+    """One cluster's marginals by the hypothesis net; ``options`` per track its (detection,
+    weight) pairs. Node t holds the detections used by tracks before t that a track from
+    t on can still use (a bit mask: Python ints, as wide as the cluster needs), so joint
+    events that differ only in detections no later track gates share their future.
+    Returns per track its miss marginal and its marginal per detection."""
+    n_tracks = len(options)
+    bit = {j: 1 << k for k, j in enumerate(sorted({j for row in options for j, _ in row}))}
     # Every joint event holds one factor per track: scaling a track's row leaves the
     # marginals unchanged and keeps the products of many tracks within range.
-    scale = np.maximum(miss, weights.max(axis=1))
-    weights, miss = weights / scale[:, None], miss / scale
-    # Python ints as bit masks: a cluster may hold more detections than a machine word.
-    options = [
-        [(j, 1 << j, float(weights[t, j])) for j in np.flatnonzero(weights[t] > 0).tolist()]
-        for t in range(n_tracks)
-    ]
+    scaled, misses = [], []
+    for row, m in zip(options, miss, strict=True):
+        top = max(m, *(w for _, w in row))
+        scaled.append([(j, bit[j], w / top) for j, w in row])
+        misses.append(m / top)
     usable = [0] * (n_tracks + 1)  # detections a track from t on gates
     for t in range(n_tracks - 1, -1, -1):
-        usable[t] = usable[t + 1] | sum(bit for _, bit, _ in options[t])
+        usable[t] = usable[t + 1] | sum(b for _, b, _ in scaled[t])
     forward: list[dict[int, float]] = [{0: 1.0}]
     for t in range(n_tracks):
         layer: dict[int, float] = {}
         keep = usable[t + 1]
         for used, value in forward[t].items():
             key = used & keep
-            layer[key] = layer.get(key, 0.0) + value * miss[t]
-            for _, bit, w in options[t]:
-                if not used & bit:
-                    key = (used | bit) & keep
+            layer[key] = layer.get(key, 0.0) + value * misses[t]
+            for _, b, w in scaled[t]:
+                if not used & b:
+                    key = (used | b) & keep
                     layer[key] = layer.get(key, 0.0) + value * w
         forward.append(layer)
     backward: list[dict[int, float]] = [{} for _ in range(n_tracks)] + [{0: 1.0}]
     for t in range(n_tracks - 1, -1, -1):
         keep, after = usable[t + 1], backward[t + 1]
         for used in forward[t]:
-            total = miss[t] * after[used & keep]
-            for _, bit, w in options[t]:
-                if not used & bit:
-                    total += w * after[(used | bit) & keep]
+            total = misses[t] * after[used & keep]
+            for _, b, w in scaled[t]:
+                if not used & b:
+                    total += w * after[(used | b) & keep]
             backward[t][used] = total
     total = backward[0][0]
-    beta = np.zeros((n_tracks, n_detections + 1))
+    missed, chosen = [], []
     for t in range(n_tracks):
         keep, after = usable[t + 1], backward[t + 1]
+        p0, share = 0.0, dict.fromkeys((j for j, _, _ in scaled[t]), 0.0)
         for used, value in forward[t].items():
-            beta[t, 0] += value * miss[t] * after[used & keep]
-            for j, bit, w in options[t]:
-                if not used & bit:
-                    beta[t, 1 + j] += value * w * after[(used | bit) & keep]
-    return beta / total
+            p0 += value * misses[t] * after[used & keep]
+            for j, b, w in scaled[t]:
+                if not used & b:
+                    share[j] += value * w * after[(used | b) & keep]
+        missed.append(p0 / total)
+        chosen.append({j: p / total for j, p in share.items()})
+    return missed, chosen
 
 
 def jpda_enumerated(weights: np.ndarray, miss: np.ndarray) -> np.ndarray:

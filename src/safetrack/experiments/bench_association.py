@@ -74,7 +74,7 @@ def bench_association(
             }
             if n_tracks <= 10:
                 _, exact = _median_ms(jpda_enumerated, batch)
-                row["vs_enumerated"] = max(float(np.max(np.abs(a - b))) for a, b in zip(ours, exact))
+                row["vs_enumerated"] = _largest_difference(ours, exact)
             for name in ("JPDAwithEHM2", "JPDA"):
                 if name == "JPDA" and n_tracks > 10:
                     continue
@@ -82,9 +82,13 @@ def bench_association(
                     lambda w, m, name=name: stone_soup_jpda(name, w, m), batch
                 )
                 row[f"{name}_ms"] = theirs_ms
-                row[f"vs_{name}"] = max(float(np.max(np.abs(a - b))) for a, b in zip(ours, theirs))
+                row[f"vs_{name}"] = _largest_difference(ours, theirs)
             rows.append(row)
     return rows
+
+
+def _largest_difference(ours: list, theirs: list) -> float:
+    return max(float(np.max(np.abs(a - b))) for a, b in zip(ours, theirs, strict=True))
 
 
 def _largest_cluster(weights: np.ndarray) -> int:
@@ -104,7 +108,8 @@ def format_association_rows(rows: list[dict]) -> list[str]:
         ehm2 = f"{r['JPDAwithEHM2_ms']:.2f} ({r['JPDAwithEHM2_ms'] / r['jpda_ms']:.0f}x)"
         full = f"{r['JPDA_ms']:.2f} ({r['JPDA_ms'] / r['jpda_ms']:.0f}x)" if "JPDA_ms" in r else "-"
         diffs = " / ".join(
-            f"{r[k]:.0e}" if k in r else "-" for k in ("vs_enumerated", "vs_JPDAwithEHM2", "vs_JPDA")
+            f"{r[k]:.0e}" if k in r else "-"
+            for k in ("vs_enumerated", "vs_JPDAwithEHM2", "vs_JPDA")
         )
         lines.append(
             f"| {r['tracks']} | {r['clutter']} | {r['largest_cluster']} | {r['jpda_ms']:.3f} "
