@@ -1,0 +1,117 @@
+"""The detection tracker (reference 2.9) on simulated unlabelled scans: misses, clutter, a
+target born and one dying; scored by GOSPA on the truth."""
+
+import numpy as np
+import pytest
+
+from safetrack.estimation.tracker import Tracker, TrackerConfig
+from safetrack.models.sensors import RangeBearing
+from safetrack.sim.gospa import gospa
+
+SENSOR = RangeBearing(0.3, 0.01, 0.05, 0.0, softening=0.5)
+RANGE = 15.0
+
+
+def scans(rng, steps=40, p_detect=0.9, clutter=3.0):
+    """Three robots standing still, targets on random walks; target 3 born at step 10,
+    target 0 gone after step 25. Yields per step the true positions and per robot its
+    scan (range, bearing), shuffled."""
+    robots = np.array([[0.0, 0.0], [12.0, 0.0], [6.0, 10.0]])
+    targets = {0: np.array([3.0, 2.0]), 1: np.array([9.0, -3.0]), 2: np.array([7.0, 8.0])}
+    for t in range(steps):
+        if t == 10:
+            targets[3] = np.array([1.0, 9.0])
+        if t == 26:
+            del targets[0]
+        for k in targets:
+            targets[k] = targets[k] + 0.2 * rng.standard_normal(2)
+        out = []
+        for p in robots:
+            rows = []
+            for x in targets.values():
+                delta = x - p
+                if np.linalg.norm(delta) <= RANGE and rng.random() < p_detect:
+                    z = SENSOR.h(delta) + np.sqrt(
+                        SENSOR.noise_variances(delta)
+                    ) * rng.standard_normal(2)
+                    rows.append(z)
+            for _ in range(rng.poisson(clutter)):
+                rows.append([rng.uniform(0, RANGE), rng.uniform(-np.pi, np.pi)])
+            rows = np.array(rows).reshape(-1, 2)
+            out.append((p, rows[rng.permutation(len(rows))]))
+        yield t, np.array(list(targets.values())), out
+
+
+def run(association, seed=0, **options):
+    config = TrackerConfig(
+        association=association, sensing_range=RANGE, clutter_rate=3.0, process_std=0.3, **options
+    )
+    tracker = Tracker(config, SENSOR)
+    rng = np.random.default_rng(seed)
+    history = []
+    for t, truth, robot_scans in scans(rng):
+        tracker.predict()
+        for position, z in robot_scans:
+            tracker.scan(position, 0.01 * np.eye(2), z)
+        found = np.array([track.mean for track in tracker.confirmed]).reshape(-1, 2)
+        history.append((t, len(truth), len(found), gospa(truth, found, c=10.0).distance))
+    return tracker, history
+
+
+@pytest.mark.parametrize("association", ["jpda", "gnn"])
+def test_the_tracker_holds_one_confirmed_track_per_target_through_births_and_deaths(association):
+    _, history = run(association)
+    late = [h for h in history if h[0] >= 5]
+    right = sum(n_true == n_found for _, n_true, n_found, _ in late)
+    assert right >= 0.9 * len(late), [(t, a, b) for t, a, b, _ in late if a != b]
+    assert np.mean([g for *_, g in late]) < 2.0
+    born = next(t for t, n_true, n_found, _ in history if t >= 10 and n_found == 4)
+    assert born <= 15  # the newborn confirmed within 5 steps
+
+
+def test_track_ids_are_unique_and_kept_across_steps():
+    tracker, _ = run("jpda")
+    ids = [t.id for t in tracker.tracks]
+    assert len(ids) == len(set(ids)) and all(origin == 0 for origin, _ in ids)
+
+
+def test_covariances_stay_symmetric_positive_definite():
+    tracker, _ = run("jpda", seed=3)
+    for track in tracker.tracks:
+        np.testing.assert_array_equal(track.cov, track.cov.T)
+        assert np.all(np.linalg.eigvalsh(track.cov) > 0)
+
+
+@pytest.mark.parametrize(
+    "options, field",
+    [
+        ({"association": "nn"}, "association: 'nn'; choices: gnn, jpda"),
+        ({"p_detect": 0.0}, "p_detect"),
+        ({"p_detect": 1.5}, "p_detect"),
+        ({"clutter_rate": -1.0}, "clutter_rate"),
+        ({"delete": 0.95}, "delete"),
+    ],
+)
+def test_bad_settings_name_their_field(options, field):
+    with pytest.raises(ValueError, match=field):
+        TrackerConfig(**options)
+
+
+def test_the_confirmed_tracks_are_consistent_on_the_truth():
+    # NEES per dimension of each true target's assigned confirmed track, over runs.
+    values = []
+    for seed in range(4):
+        config = TrackerConfig(sensing_range=RANGE, clutter_rate=3.0, process_std=0.3)
+        tracker = Tracker(config, SENSOR)
+        for t, truth, robot_scans in scans(np.random.default_rng(seed)):
+            tracker.predict()
+            for position, z in robot_scans:
+                tracker.scan(position, 0.01 * np.eye(2), z)
+            confirmed = tracker.confirmed
+            found = np.array([track.mean for track in confirmed]).reshape(-1, 2)
+            match = gospa(truth, found, c=10.0).assignment
+            for x, k in zip(truth, match, strict=True):
+                if t >= 5 and k >= 0:
+                    e = x - confirmed[k].mean
+                    values.append(e @ np.linalg.solve(confirmed[k].cov, e) / 2)
+    assert 0.5 <= np.mean(values) <= 1.5, np.mean(values)
