@@ -115,3 +115,29 @@ def test_the_confirmed_tracks_are_consistent_on_the_truth():
                     e = x - confirmed[k].mean
                     values.append(e @ np.linalg.solve(confirmed[k].cov, e) / 2)
     assert 0.5 <= np.mean(values) <= 1.5, np.mean(values)
+
+
+@pytest.mark.slow  # Stone Soup's tracker takes seconds a run
+def test_the_tracker_does_no_worse_than_stone_soups_on_the_same_scans():
+    """Stone Soup's EKF + JPDA (EHM2) + three-point initiator + time deleter on the same
+    scans, with the same motion, sensor, detection and clutter models: our mean GOSPA
+    from step 5 is no worse."""
+    from safetrack.experiments.stone_soup import stone_soup_tracks
+
+    config = TrackerConfig(sensing_range=RANGE, clutter_rate=3.0, process_std=0.3)
+    tracker = Tracker(config, SENSOR)
+    recorded = list(scans(np.random.default_rng(0)))
+    ours, theirs = [], []
+    for t, truth, robot_scans in recorded:
+        tracker.predict()
+        for position, z in robot_scans:
+            tracker.scan(position, 0.01 * np.eye(2), z)
+        found = np.array([track.mean for track in tracker.confirmed]).reshape(-1, 2)
+        if t >= 5:
+            ours.append(gospa(truth, found, c=10.0).distance)
+    for (t, truth, _), found in zip(
+        recorded, stone_soup_tracks(recorded, SENSOR, config, per_step=3), strict=True
+    ):
+        if t >= 5:
+            theirs.append(gospa(truth, found, c=10.0).distance)
+    assert np.mean(ours) <= np.mean(theirs), (np.mean(ours), np.mean(theirs))

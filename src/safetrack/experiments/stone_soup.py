@@ -69,3 +69,93 @@ def _given(weights, miss, tracks, detections):
             )
         table[track] = MultipleHypothesis(hypotheses)
     return Given(table)
+
+
+def stone_soup_tracks(scans, sensor, config, per_step: int) -> list[np.ndarray]:
+    """Stone Soup's tracker on safetrack's scans: per step the positions (K, 2) of its
+    tracks. ``scans`` yields (step, truth, [(robot position, detections (D, 2) range and
+    bearing), ...]); its EKF has the same random walk and sensor noise, JPDA with EHM2 the
+    same detection and clutter model, a three-point initiator, and a deleter of tracks two
+    steps (``per_step`` scans each) without an update."""
+    from stonesoup.dataassociator.neighbour import GNNWith2DAssignment
+    from stonesoup.dataassociator.probability import JPDAwithEHM2
+    from stonesoup.deleter.time import UpdateTimeStepsDeleter
+    from stonesoup.hypothesiser.distance import DistanceHypothesiser
+    from stonesoup.hypothesiser.probability import PDAHypothesiser
+    from stonesoup.initiator.simple import MultiMeasurementInitiator
+    from stonesoup.measures import Mahalanobis
+    from stonesoup.models.measurement.nonlinear import CartesianToBearingRange
+    from stonesoup.models.transition.linear import (
+        CombinedLinearGaussianTransitionModel,
+        RandomWalk,
+    )
+    from stonesoup.predictor.kalman import ExtendedKalmanPredictor
+    from stonesoup.tracker.simple import MultiTargetMixtureTracker
+    from stonesoup.types.detection import Detection
+    from stonesoup.types.state import GaussianState
+    from stonesoup.updater.kalman import ExtendedKalmanUpdater
+
+    q = config.process_std**2
+    transition = CombinedLinearGaussianTransitionModel([RandomWalk(q), RandomWalk(q)])
+    predictor = ExtendedKalmanPredictor(transition)
+    updater = ExtendedKalmanUpdater(measurement_model=None)
+    kappa = max(config.clutter_rate, 1e-3) / (config.sensing_range * 2 * np.pi)
+    hypothesiser = PDAHypothesiser(
+        predictor=predictor,
+        updater=updater,
+        clutter_spatial_density=kappa,
+        prob_detect=config.p_detect,
+        prob_gate=config.gate,
+    )
+    # A track is deleted after two steps (every robot's scans) without an update.
+    deleter = UpdateTimeStepsDeleter(time_steps_since_update=2 * per_step)
+    initiator = MultiMeasurementInitiator(
+        prior_state=GaussianState(np.zeros((2, 1)), np.diag([100.0, 100.0])),
+        measurement_model=None,
+        deleter=deleter,
+        data_associator=GNNWith2DAssignment(
+            DistanceHypothesiser(predictor, updater, Mahalanobis(), missed_distance=2)
+        ),
+        updater=updater,
+        min_points=3,
+    )
+    steps: list[tuple[int, list]] = []
+
+    def detector():
+        for step, _, robot_scans in scans:
+            steps.append((step, []))
+            for k, (position, z) in enumerate(robot_scans):
+                when = _WHEN + datetime.timedelta(seconds=step, milliseconds=k)
+                detections = set()
+                for rng, bearing in np.asarray(z).reshape(-1, 2):
+                    delta = rng * np.array([np.cos(bearing), np.sin(bearing)])
+                    var_range, var_bearing = sensor.noise_variances(delta)
+                    model = CartesianToBearingRange(
+                        ndim_state=2,
+                        mapping=(0, 1),
+                        noise_covar=np.diag([var_bearing, var_range]),
+                        translation_offset=np.reshape(position, (2, 1)),
+                    )
+                    detections.add(
+                        Detection(
+                            np.array([[bearing], [rng]]), timestamp=when, measurement_model=model
+                        )
+                    )
+                yield when, detections
+
+    class Scans:  # (a DetectionReader is only iterated)
+        def __iter__(self):
+            return detector()
+
+    tracker = MultiTargetMixtureTracker(
+        initiator=initiator,
+        deleter=deleter,
+        detector=Scans(),
+        data_associator=JPDAwithEHM2(hypothesiser),
+        updater=updater,
+    )
+    out: dict[int, np.ndarray] = {}
+    for _, tracks in tracker:
+        step = steps[-1][0]
+        out[step] = np.array([np.ravel(t.state_vector)[:2] for t in tracks]).reshape(-1, 2)
+    return [out[step] for step in sorted(out)]
