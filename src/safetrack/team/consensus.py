@@ -66,6 +66,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from scipy.linalg import lapack
@@ -78,6 +79,7 @@ from safetrack.estimation.ekf import (
     target_information,
 )
 from safetrack.team import compiled
+from safetrack.team.messages import Consensus
 
 
 @dataclass(frozen=True)
@@ -139,7 +141,9 @@ def prior_pairs(belief: Belief) -> dict:
 
 def without_priors(state: InformationState) -> InformationState:
     """``state`` with empty prior pairs (a record that carries only its novel pairs)."""
-    empty = {name: np.zeros((0,) * getattr(state, name).ndim) for name in PRIOR_PAIRS}
+    empty: dict[str, Any] = {
+        name: np.zeros((0,) * getattr(state, name).ndim) for name in PRIOR_PAIRS
+    }
     return replace(state, **empty)
 
 
@@ -511,22 +515,10 @@ def average(
     w_self, w_others = metropolis(degree, [d for _, d in received])
     w = np.array([w_self, *w_others])
     states = [own] + [s for s, _ in received]
-    # The novel pairs' coefficients: in a first round, when every state holds only its
-    # own robot's readings, their sum (each reading once: the neighbourhood's readings
-    # exactly); after it, packed where every state holds the same bodies, else the
-    # Metropolis average.
     observed: dict[int, tuple[int, ...]] = {}
     for s in states:
         observed.update(s.observed)
-    per_target = None
-    if all(_raw(s) for s in states):
-        sources, c = states, np.ones_like(w)
-    elif raw is not None and all(
-        s.robots == own.robots and s.targets == own.targets for s in states
-    ):
-        sources, c, per_target = _packed(states, raw, observed)
-    else:
-        sources, c = states, w
+    sources, c, per_target = _novel_coefficients(own, states, raw, w, observed)
     on = [_targets_on(s, own.targets) for s in states]  # (both sums take them)
     arrays, weights, target_weights = _novel_combination(
         own, sources, c, per_target, [t for t, _ in on] if sources is states else None
@@ -543,6 +535,25 @@ def average(
         observed=observed,
         target_weights=target_weights,
     )
+
+
+def _novel_coefficients(
+    own: InformationState,
+    states: list[InformationState],
+    raw: InformationState | None,
+    w: np.ndarray,
+    observed: dict[int, tuple[int, ...]],
+) -> tuple[list[InformationState], np.ndarray, np.ndarray | None]:
+    """The novel pairs to combine in a round, their coefficients, and per-target ones
+    (or None): in a first round, when every state holds only its own robot's readings,
+    their sum (each reading once: the neighbourhood's readings exactly); after it, packed
+    where every state holds the same bodies (``raw`` given, :func:`_packed`), else the
+    Metropolis average (``w``)."""
+    if all(_raw(s) for s in states):
+        return states, np.ones_like(w), None
+    if raw is not None and all(s.robots == own.robots and s.targets == own.targets for s in states):
+        return _packed(states, raw, observed)
+    return states, w, None
 
 
 def repack(
@@ -619,10 +630,11 @@ def _novel_combination(
     for state, ck in zip(sources, c, strict=True):
         for robot, value in state.weights.items():
             weights[robot] = weights.get(robot, 0.0) + ck * value
-    target_weights = None
+    target_weights: dict[int, np.ndarray] | None = None
     if all(state.target_weights is not None for state in sources):
         target_weights = {}
         for state, ck in zip(sources, per_target, strict=True):
+            assert state.target_weights is not None
             for robot, value in state.target_weights.items():
                 target_weights[robot] = target_weights.get(robot, 0.0) + ck * value
     return arrays, weights, target_weights
@@ -829,4 +841,51 @@ def fused_belief(state: InformationState) -> Belief:
         robot_cov,
         np.einsum("mij,mj->mi", target_cov, targets_vector),
         target_cov,
+    )
+
+
+# -- states on the wire ------------------------------------------------------------------
+
+
+def to_record(
+    origin: int, step: int, round_: int, degree: int, state: InformationState, lag: int = 0
+) -> Consensus:
+    """``state`` as robot ``origin`` sends it in a round (``degree``: the robots it heard in
+    the last one; ``lag``: steps back, ``team.consensus_lag``). The weights go in robot
+    order, each with the targets its readings measured and, packed, its per-target weights
+    (a (0, M) array otherwise)."""
+    order = sorted(state.weights)
+    return Consensus(
+        origin=origin,
+        step=step,
+        round=round_,
+        lag=lag,
+        degree=degree,
+        members=list(state.robots),  # (none in the target pass)
+        targets=list(state.targets),
+        **{name: getattr(state, name) for name in InformationState.ARRAYS},
+        weight_robots=order,
+        weights=[state.weights[r] for r in order],
+        observed=[list(state.observed.get(r, ())) for r in order],
+        target_weights=np.array(
+            [state.target_weights[r] for r in order]
+            if state.target_weights is not None
+            else np.zeros((0, len(state.targets)))
+        ).reshape(-1, len(state.targets)),
+    )
+
+
+def from_record(record: Consensus) -> InformationState:
+    """The state a neighbour sent (:func:`to_record`'s inverse)."""
+    return InformationState(
+        **{name: getattr(record, name) for name in InformationState.ARRAYS},
+        weights=dict(zip(record.weight_robots, record.weights, strict=True)),
+        robots=tuple(record.members),
+        targets=tuple(record.targets),
+        observed={
+            o: tuple(ids) for o, ids in zip(record.weight_robots, record.observed, strict=True)
+        },
+        target_weights=dict(zip(record.weight_robots, record.target_weights, strict=True))
+        if len(record.target_weights)
+        else None,
     )
