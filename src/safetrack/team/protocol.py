@@ -37,6 +37,12 @@ from safetrack.team.messages import (
     Stop,
 )
 
+# What the world sends a briefed node (:meth:`RobotNode.handle`), and what the node sends
+# back: the world's events are answered one each (a Stop by nothing), a sub-round by a
+# Broadcast, the end of planning by an Action, the end of estimation by a Report.
+Event = Round | EndPhase | Sensed | Lost | Stop
+Reply = Broadcast | Action | Report | Ack
+
 
 class ProtocolError(SafetrackError):
     """An event that the node's phase does not allow."""
@@ -84,7 +90,7 @@ class Protocol:
         self.step: int | None = None  # the step in progress or last reported; None: none
         self.round = 0  # the last sub-round of the current phase
 
-    def advance(self, event) -> None:
+    def advance(self, event: Event) -> None:
         """Check ``event`` against the table and move on; :class:`ProtocolError` (and no
         change) when the current phase does not allow it."""
         if isinstance(event, Lost):
@@ -106,7 +112,7 @@ class Protocol:
         step = self._expected_step(kind)
         if event.step != step:
             raise ProtocolError(f"{_name(event)} of step {event.step}: expected step {step}")
-        if kind is Round:
+        if isinstance(event, Round):
             expected = self.round + 1 if following is self.phase else 1
             if event.round != expected:
                 raise ProtocolError(f"{_name(event)}: expected sub-round {expected}")
@@ -124,12 +130,12 @@ class Protocol:
         return 1 if self.step is None else self.step + 1
 
 
-def _name(event) -> str:
+def _name(event: Event) -> str:
     phase = getattr(event, "phase", None)
     return f"{type(event).__name__}({phase})" if phase else type(event).__name__
 
 
-def answers(event, reply, robot: int) -> bool:
+def answers(event: Event | Briefing, reply: object, robot: int) -> bool:
     """Is ``reply`` the answer robot ``robot`` owes the world for ``event``: the right
     kind, from that robot, of that step, phase and sub-round?"""
     if getattr(reply, "origin", None) != robot:
