@@ -495,10 +495,9 @@ def average(
       that know less (on team-n20m20-range with L = 1 it halves the target traces).
       ``priors="determinant"``: the weights that maximise the fused determinant
       (:func:`determinant_weights`; on team-n20m20-range at L = 3 about half the traces
-      of the default, for several times its compute). A
-      target's prior is averaged over the robots that hold it; the robot block's, when the
-      sets differ (``team.horizon``), neighbour by neighbour over the robots both hold
-      (:func:`_replace_marginal`).
+      of the default, for several times its compute). A target's prior is averaged over
+      the robots that hold it; the robot block's, when the sets differ (``team.horizon``),
+      neighbour by neighbour over the robots both hold (:func:`_replace_marginal`).
 
     ``raw`` (``team.consensus_novel: packed``): this robot's own local state of the pass
     (its readings alone; every state then carries per-target weights). After the first
