@@ -29,8 +29,7 @@ reading's noise is its own), so any non-negative coefficients w_ij in robot i's
 sum_j w_ij dOmega_j keep it consistent if none exceeds 1 after scaling. The first round
 sums them (every state then holds only its own robot's readings, so the sum counts the
 neighbourhood's readings exactly once: with L = 1 the most a robot can know without
-relaying); later rounds average with the Metropolis weights (on team-n20m20-range at
-L = 1, one run: target errors 5.99x -> 4.75x the centralized filter's). HCMCI multiplies
+relaying); later rounds average with the Metropolis weights. HCMCI multiplies
 by a fixed omega (N recovers the centralized filter as L grows, but overcounts for small
 L); here omega = 1 / max_j w_ij, carried by running the same consensus on the weights (a
 few numbers per robot within L hops): no reading is counted more than once and the most
@@ -39,8 +38,7 @@ novel pair sums only the robots that measured it (the others' are exactly zero t
 so each target takes its own omega_t = 1 / max over those robots of w_ij (the states
 carry which targets each robot measured): with a sensing range a robot mostly weighs
 itself most, and the targets only its neighbours saw would otherwise be counted at a
-fraction of once (measured on team-n20m20-range at L = 3: target traces 7.1x -> 3.9x
-the centralized filter's).
+fraction of once (`safetrack bench --sections team-consensus` measures the traces).
 
 A robot's own GPS fix informs only its own position, linearly: its pair (I / sigma^2,
 z / sigma^2) is kept apart from the rest of its novel pair (``novel_fixes``, one 2 x 2
@@ -57,9 +55,8 @@ neighbours' (:func:`repack`: one more hop of that step's readings each step, non
 twice), intersects only the priors of the oldest of them, and re-filters the K steps up
 to this step's prior. Intersecting priors is where HCMCI loses what a neighbour knew and
 it did not (a convex combination of two priors is never more than the better one in any
-direction); lagging it behind exact packing of the recent readings closes that: on
-paper-n4m5 at L = 1 the traces come to the reach bound's (robots 1.18x -> 1.08x and
-targets 1.96x -> 1.78x the filter on every reading, bound 1.06x and 1.76x).
+direction); lagging it behind exact packing of the recent readings closes that gap
+towards the reach bound (`safetrack bench --sections team-consensus` measures both).
 """
 
 from __future__ import annotations
@@ -653,16 +650,11 @@ def _packed(states: list, raw: InformationState, observed: dict) -> tuple:
 
     The target pairs take their own coefficients, target by target
     (:func:`_packing`, carried as per-target weights): one set for all would
-    spend them on the most readings rather than on every target's (measured: target
-    errors 2.2x -> 2.6x on team-n20m20-range, against 2.0x with per-target ones).
+    spend them on the most readings rather than on every target's, and the targets few
+    robots see would lose most.
 
-    Measured (L = 3, observer noise on both sides, against the Metropolis average): on
-    the paper settings (seeds 0-3), where every robot measures every target, target
-    errors 1.23-1.25x -> 1.11-1.17x and traces 1.53-1.89x -> 1.05-1.17x the centralized
-    filter's, target NEES the centralized filter's own (1.38 and 1.81 against 1.28 and
-    1.81 on paper-n4m5 and paper-n6m5); on team-n20m20-range (seeds 0-2) errors robots
-    1.75x -> 1.52x, targets 2.2x -> 2.0x, traces 2.6x -> 2.2x and 5.1x -> 4.3x, and at
-    L = 10 (seed 0) errors 1.00x, traces 1.05-1.09x. It costs a small linear program per
+    Against the Metropolis average it counts more readings, none twice (`safetrack bench
+    --sections team-consensus` compares the two); it costs a small linear program per
     round (the robot block's and every target's in one)."""
     me = next(iter(raw.weights))
     columns = [states[0], raw]

@@ -73,10 +73,12 @@ class ConsensusEstimation:
         self.into: tuple[np.ndarray, np.ndarray] | None = None
         self.step_refilter = False
         self.estimate_ms = 0.0
+        # A rehorizon follows the step's report: its time goes into the next step's.
+        self.carried_ms = 0.0
 
     def new_step(self) -> None:
         self.heard = []
-        self.estimate_ms = 0.0
+        self.estimate_ms, self.carried_ms = self.carried_ms, 0.0
 
     def outgoing(self, own: Packet) -> Packet:
         """Only the robot's input goes out: its readings reach the others through the
@@ -200,7 +202,7 @@ class ConsensusEstimation:
         )
         self._start_pass()
         self.step_refilter = bool(self.history)
-        self.estimate_ms = 1e3 * (time.perf_counter() - start)
+        self.estimate_ms += 1e3 * (time.perf_counter() - start)
 
     def _inputs(self) -> tuple[np.ndarray, np.ndarray]:
         """What predicts this step's prior (see :meth:`_local_update`): the inputs, and
@@ -333,5 +335,5 @@ class ConsensusEstimation:
             )
             if held is not None:
                 node.hold(*held)
-        self.estimate_ms = 1e3 * (time.perf_counter() - start)  # counted in the next step
+        self.carried_ms = 1e3 * (time.perf_counter() - start)
         return report
