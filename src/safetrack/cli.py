@@ -357,7 +357,15 @@ def _bench(args: argparse.Namespace) -> int:
     unknown = [s for s in sections if s not in SECTIONS]
     if unknown:
         raise InputError(f"--sections: unknown {', '.join(unknown)}; known: {', '.join(SECTIONS)}")
-    print(run_bench(sections, quick=args.quick, out=args.out))
+    command = "safetrack bench" + "".join(
+        f" {flag} {value}"
+        for flag, value in (("--sections", args.sections), ("--markdown", args.markdown))
+        if value
+    )
+    command += " --quick" if args.quick else ""
+    if args.markdown and Path(args.markdown).is_dir():
+        raise InputError(f"--markdown: {args.markdown} is a folder, not a file")
+    print(run_bench(sections, args.quick, args.out, args.markdown, command))
     return 0
 
 
@@ -536,6 +544,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--sections", help="comma-separated subset (default: all)")
     bench.add_argument("--quick", action="store_true", help="small sizes, few repeats")
     bench.add_argument("--out", metavar="JSON", help="also write the rows to this file")
+    bench.add_argument(
+        "--markdown",
+        metavar="FILE",
+        help="also write every section's table as a Markdown page (commit, machine, date)",
+    )
     bench.set_defaults(handler=_bench)
 
     plot = commands.add_parser(

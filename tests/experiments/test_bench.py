@@ -2,6 +2,9 @@
 prints are the ones its JSON holds, and they are of the right kind."""
 
 import json
+import os
+import subprocess
+from pathlib import Path
 
 import numpy as np
 
@@ -74,3 +77,30 @@ def test_every_bench_section_runs_quickly(tmp_path, capsys):
     assert all(r["reach_trace_targets_ratio"] > 1.2 for r in far)
     (cold,) = by("cold_plan")
     assert 1e3 * cold["median_wall_s"] > cold["median_startup_ms"] > 0
+
+
+def test_the_markdown_page_names_the_code_and_machine_and_holds_every_row(tmp_path, capsys):
+    page, out = tmp_path / "docs" / "benchmarks.md", tmp_path / "bench.json"
+    args = ["bench", "--quick", "--sections", "qp,greedy-range", "--out", str(out)]
+    assert main([*args, "--markdown", str(page)]) == 0
+    capsys.readouterr()
+    text, rows = page.read_text(), json.loads(out.read_text())
+    head = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True
+    ).stdout.strip()
+    assert f"- commit: {head or 'unknown'}" in text
+    assert f"{os.cpu_count()} cores" in text and f"numpy {np.__version__}" in text
+    assert "safetrack bench --sections qp,greedy-range --markdown" in text
+    assert "the quick run" in text
+    for section in ("## qp", "## greedy-range", "local ~ N^"):
+        assert section in text
+    for row in (r for r in rows if r["section"] == "qp"):
+        assert f"| {row['N']} | solved | {row['mode']} | {row['median_ms']:.4g} |" in text
+    table = [line for line in text.splitlines() if line.startswith("| ") and "local." in line]
+    assert table and "local.median_ms" in table[0] and "same_choices" in table[0]
+
+
+def test_markdown_into_a_folder_is_refused(tmp_path, capsys):
+    assert main(["bench", "--sections", "qp", "--markdown", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("safetrack: error: --markdown") and "Traceback" not in err

@@ -614,15 +614,46 @@ def _team():
     return bench_team
 
 
-def run_bench(sections: list[str], quick: bool = False, out: str | Path | None = None) -> str:
-    rows: list[dict] = []
-    for name in sections:
-        rows.extend(SECTIONS[name](quick))
+def run_bench(
+    sections: list[str],
+    quick: bool = False,
+    out: str | Path | None = None,
+    markdown: str | Path | None = None,
+    command: str = "safetrack bench",
+) -> str:
+    """Run ``sections``; return the printed text, and write the rows as JSON to ``out``
+    and as a Markdown page (:mod:`safetrack.experiments.bench_page`) to ``markdown``."""
+    by_section = {name: SECTIONS[name](quick) for name in sections}
+    rows = [row for name in sections for row in by_section[name]]
     if out is not None:
         write_text(out, json.dumps(rows, indent=1))
+    if markdown is not None:
+        from safetrack.experiments import bench_page
+
+        parts = [(name, got, notes(name, got), "") for name, got in by_section.items()]
+        write_text(markdown, bench_page.page(parts, command, quick))
     text = format_rows(rows)
-    for candidates in sorted({r["candidates"] for r in rows if r["section"] == "greedy"}):
-        exponent = growth_exponent(rows, candidates)
-        if np.isfinite(exponent):
-            text += f"\ngreedy time ~ N^{exponent:.2f} for N >= 20 with {candidates} candidates"
-    return text
+    notes_ = notes("greedy", rows)
+    return "\n".join([text, *notes_]) if notes_ else text
+
+
+def notes(name: str, rows: list[dict]) -> list[str]:
+    """The figures a section derives from its rows: the growth exponents of greedy."""
+    if name == "greedy":
+        lines = []
+        for candidates in sorted({r["candidates"] for r in rows if r["section"] == "greedy"}):
+            exponent = growth_exponent(rows, candidates)
+            if np.isfinite(exponent):
+                lines.append(
+                    f"greedy time ~ N^{exponent:.2f} for N >= 20 with {candidates} candidates"
+                )
+        return lines
+    if name == "greedy-range":
+        from safetrack.experiments.bench_scale import range_exponent
+
+        greedy = [r for r in rows if r["section"] == "greedy_range"]
+        return [
+            f"greedy range 12 m: local ~ N^{range_exponent(greedy, 'local'):.2f}, whole ~ "
+            f"N^{range_exponent(greedy, 'whole'):.2f}"
+        ]
+    return []
