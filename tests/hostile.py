@@ -5,7 +5,7 @@ much memory."""
 import json
 from pathlib import Path
 
-from safetrack.experiments.bench import benchmark_problem_json
+from safetrack.experiments.bench_core import benchmark_problem_json
 from safetrack.limits import Limits
 
 VALID = json.loads((Path(__file__).parents[1] / "examples" / "plan-n10m10.json").read_text())

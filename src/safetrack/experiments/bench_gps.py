@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from safetrack.config import Scenario, load_scenario
+from safetrack.experiments.bench_core import Section, about, each
 from safetrack.sim.loop import RunResult, run_scenario
 
 PAPER = ("paper-n4m5", "paper-n5m5", "paper-n6m5")
@@ -161,6 +162,9 @@ def bench_denied(name: str = "gps-denied-n5m5") -> list[dict]:
 
 
 def bench_gps(quick: bool = False) -> list[dict]:
+    """What sensing before moving buys on the paper settings and random episodes, and how
+    gps-denied-n5m5's robots fare without a fix and with a spoofed one, with and without
+    the gate."""
     if quick:
         return bench_first_step(("paper-n4m5",), ("kinematic",)) + bench_episodes(5, 10)
     return bench_first_step() + bench_episodes() + bench_denied()
@@ -210,3 +214,14 @@ def format_gps_row(row: dict) -> str:
         f" in the window, {row['rejected']} in the run; team sq. error gated "
         f"{row['team_sq_err_gated']:.3f}, no gate {row['team_sq_err_open']:.3f} m^2"
     )
+
+
+SECTIONS = (
+    Section(
+        "gps",
+        bench_gps,
+        each(format_gps_row),
+        ("gps-first-step", "gps-episodes", "gps-outage", "gps-fault"),
+        about(bench_gps),
+    ),
+)

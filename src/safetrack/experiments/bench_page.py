@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from safetrack.experiments.bench_core import Section
+
 HERE = Path(__file__).resolve().parent
 
 
@@ -96,25 +98,26 @@ def table(rows: list[dict]) -> list[str]:
     return lines
 
 
-def section_markdown(name: str, rows: list[dict], notes: list[str], about: str = "") -> list[str]:
+def section_markdown(section: Section, rows: list[dict]) -> list[str]:
     """A section's heading, what it measures, a table per kind of row it makes, and the
-    figures it derives from them (``notes``)."""
-    lines = [f"## {name}", ""]
-    if about:
-        lines += [about, ""]
-    kinds = list(dict.fromkeys(row["section"] for row in rows))
+    figures it derives from them."""
+    lines = [f"## {section.name}", ""]
+    if section.about:
+        lines += [section.about, ""]
+    kinds = [kind for kind in section.kinds if any(row["section"] == kind for row in rows)]
     for kind in kinds:
         if len(kinds) > 1:
             lines += [f"`{kind}`:", ""]
         lines += [*table([row for row in rows if row["section"] == kind]), ""]
+    notes = section.notes(rows)
     if notes:
         lines += [*notes, ""]
     return lines
 
 
-def page(sections: list[tuple[str, list[dict], list[str], str]], command: str, quick: bool) -> str:
-    """The whole page: :func:`header`, then each (name, rows, notes, about) section."""
+def page(sections: list[Section], rows: dict[str, list[dict]], command: str, quick: bool) -> str:
+    """The whole page: :func:`header`, then each section with its ``rows[name]``."""
     lines = [*header(command, quick), ""]
-    for name, rows, notes, about in sections:
-        lines += section_markdown(name, rows, notes, about)
+    for section in sections:
+        lines += section_markdown(section, rows[section.name])
     return "\n".join(lines).rstrip() + "\n"

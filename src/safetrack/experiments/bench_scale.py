@@ -7,12 +7,11 @@ import numpy as np
 
 from safetrack.config import CandidatesConfig, ModelConfig, PlannerConfig
 from safetrack.estimation.belief import Belief
+from safetrack.experiments.bench_core import Section, about, each, timed
 from safetrack.models import SystemModel
 from safetrack.planning import PlanningProblem
 from safetrack.planning.candidates import candidate_inputs
 
-# The rows these sections print (format_scale_rows).
-SCALE_ROWS = ("greedy_range", "team_scale", "parallel_agreement", "team_consensus")
 # team-n20m20-range's density: 20 robots and 20 targets on 60 m x 60 m.
 AREA_PER_ROBOT = 60.0 * 60.0 / 20
 
@@ -37,7 +36,6 @@ def bench_greedy_range(sizes=(25, 50, 100, 200, 400), whole_up_to: int = 200, re
     """Greedy at N = M robots and targets, sensing range 12 m, fixed density: the rounds
     that compute only what a robot's candidates can change against whole rounds (the
     compiled kernels), in the same run; the two must choose the same."""
-    from safetrack.experiments.bench import timed
     from safetrack.planning.greedy import GreedyPlanner
 
     rows = []
@@ -69,77 +67,83 @@ def range_exponent(rows: list[dict], key: str) -> float:
     return float(np.polyfit(n, t, 1)[0])
 
 
-def format_scale_rows(rows: list[dict]) -> list[str]:
-    lines = []
+def _greedy_range_line(row: dict) -> str:
+    local = row["local"]
+    line = (
+        f"greedy range 12 m N=M={row['N']:<4} local rounds {local['median_ms']:9.2f} ms "
+        f"[{local['q25_ms']:.2f}-{local['q75_ms']:.2f}]"
+    )
+    if "whole" in row:
+        line += (
+            f"  whole rounds {row['whole']['median_ms']:9.2f} ms  speedup "
+            f"{row['speedup']:6.1f}x  same choices: {row['same_choices']}"
+        )
+    return line
+
+
+def _greedy_range_notes(rows: list[dict]) -> list[str]:
     greedy = [r for r in rows if r["section"] == "greedy_range"]
-    for row in greedy:
-        local = row["local"]
-        line = (
-            f"greedy range 12 m N=M={row['N']:<4} local rounds {local['median_ms']:9.2f} ms "
-            f"[{local['q25_ms']:.2f}-{local['q75_ms']:.2f}]"
+    if not greedy:
+        return []
+    return [
+        f"greedy range 12 m: local ~ N^{range_exponent(greedy, 'local'):.2f}, whole ~ "
+        f"N^{range_exponent(greedy, 'whole'):.2f}"
+    ]
+
+
+def _team_scale_line(row: dict) -> str:
+    held = "whole team" if row["horizon"] is None else f"horizon {row['horizon']:g} m"
+    return (
+        f"team scale N={row['N']:<4} {row['estimation']:9s} ({held:14s}): per-robot "
+        f"compute {row['compute_ms']:6.1f} ms slowest, {row['compute_median_ms']:.1f} "
+        f"ms median (slowest plan {row['plan_ms']:.1f}, safety "
+        f"{row['safety_ms']:.1f}, estimate {row['estimate_ms']:.1f}), step wall "
+        f"{row['step_wall_ms']:.0f} ms; per robot per "
+        f"step {row['messages_per_robot']:.1f} messages, {row['bytes_per_robot'] / 1e3:.1f}"
+        f" kB delivered, sent {row['sent_per_robot'] / 1e3:.1f} kB (most "
+        f"{row['sent_max'] / 1e3:.1f} kB); sub-rounds {row['sub_rounds']:.0f} "
+        f"(planning {row['plan_sub_rounds']:.0f},"
+        f" {row['colours']:.0f} colours); true min lambda2 {row['min_lambda2_true']:.2e},"
+        f" min distance {row['min_dist_true']:.2f} m; NEES robots "
+        f"{row['nees_robots']:.2f} targets {row['nees_targets']:.2f}; sq. error robots "
+        f"{row['sq_err_robots']:.2f} targets {row['sq_err_targets']:.2f} m^2"
+    )
+
+
+def _parallel_agreement_line(row: dict) -> str:
+    return (
+        f"parallel vs Algorithm 1 in colour order N={row['N']:<4}: "
+        f"{row['robots_differ']} of {row['robots']} robots choose differently over "
+        f"{row['problems']} problems, f gap max {row['max_f_gap']:.2e}; median "
+        f"{row['colours_median']:.0f} colours"
+    )
+
+
+def _team_consensus_line(row: dict) -> str:
+    return (
+        f"consensus {row['scenario']:17s} {row['variant']:21s} L={row['rounds']:<2}: "
+        f"NEES robots "
+        f"{row['nees_robots']:.2f} targets {row['nees_targets']:.2f} (centralized "
+        f"{row['central_nees_robots']:.2f} / {row['central_nees_targets']:.2f}); "
+        f"against centralized: sq. error robots {row['sq_err_robots_ratio']:.2f}x "
+        f"targets {row['sq_err_targets_ratio']:.2f}x, trace robots "
+        f"{row['trace_robots_ratio']:.2f}x targets {row['trace_targets_ratio']:.2f}x "
+        f"(reach bound {row['reach_sq_err_robots_ratio']:.2f}x "
+        f"{row['reach_sq_err_targets_ratio']:.2f}x, "
+        f"{row['reach_trace_robots_ratio']:.2f}x {row['reach_trace_targets_ratio']:.2f}x); "
+        + (
+            ""
+            if row["sq_err_near"] is None
+            else f"targets in sensing range sq. error {row['sq_err_near']:.3f} "
+            f"(centralized {row['central_sq_err_near']:.3f}) m^2 each; "
         )
-        if "whole" in row:
-            line += (
-                f"  whole rounds {row['whole']['median_ms']:9.2f} ms  speedup "
-                f"{row['speedup']:6.1f}x  same choices: {row['same_choices']}"
-            )
-        lines.append(line)
-    for row in rows:
-        if row["section"] == "team_scale":
-            held = "whole team" if row["horizon"] is None else f"horizon {row['horizon']:g} m"
-            lines.append(
-                f"team scale N={row['N']:<4} {row['estimation']:9s} ({held:14s}): per-robot "
-                f"compute {row['compute_ms']:6.1f} ms slowest, {row['compute_median_ms']:.1f} "
-                f"ms median (slowest plan {row['plan_ms']:.1f}, safety "
-                f"{row['safety_ms']:.1f}, estimate {row['estimate_ms']:.1f}), step wall "
-                f"{row['step_wall_ms']:.0f} ms; per robot per "
-                f"step {row['messages_per_robot']:.1f} messages, {row['bytes_per_robot'] / 1e3:.1f}"
-                f" kB delivered, sent {row['sent_per_robot'] / 1e3:.1f} kB (most "
-                f"{row['sent_max'] / 1e3:.1f} kB); sub-rounds {row['sub_rounds']:.0f} "
-                f"(planning {row['plan_sub_rounds']:.0f},"
-                f" {row['colours']:.0f} colours); true min lambda2 {row['min_lambda2_true']:.2e},"
-                f" min distance {row['min_dist_true']:.2f} m; NEES robots "
-                f"{row['nees_robots']:.2f} targets {row['nees_targets']:.2f}; sq. error robots "
-                f"{row['sq_err_robots']:.2f} targets {row['sq_err_targets']:.2f} m^2"
-            )
-        elif row["section"] == "parallel_agreement":
-            lines.append(
-                f"parallel vs Algorithm 1 in colour order N={row['N']:<4}: "
-                f"{row['robots_differ']} of {row['robots']} robots choose differently over "
-                f"{row['problems']} problems, f gap max {row['max_f_gap']:.2e}; median "
-                f"{row['colours_median']:.0f} colours"
-            )
-        elif row["section"] == "team_consensus":
-            lines.append(
-                f"consensus {row['scenario']:17s} {row['variant']:21s} L={row['rounds']:<2}: "
-                f"NEES robots "
-                f"{row['nees_robots']:.2f} targets {row['nees_targets']:.2f} (centralized "
-                f"{row['central_nees_robots']:.2f} / {row['central_nees_targets']:.2f}); "
-                f"against centralized: sq. error robots {row['sq_err_robots_ratio']:.2f}x "
-                f"targets {row['sq_err_targets_ratio']:.2f}x, trace robots "
-                f"{row['trace_robots_ratio']:.2f}x targets {row['trace_targets_ratio']:.2f}x "
-                f"(reach bound {row['reach_sq_err_robots_ratio']:.2f}x "
-                f"{row['reach_sq_err_targets_ratio']:.2f}x, "
-                f"{row['reach_trace_robots_ratio']:.2f}x {row['reach_trace_targets_ratio']:.2f}x); "
-                + (
-                    ""
-                    if row["sq_err_near"] is None
-                    else f"targets in sensing range sq. error {row['sq_err_near']:.3f} "
-                    f"(centralized {row['central_sq_err_near']:.3f}) m^2 each; "
-                )
-                + f"estimate {row['estimate_ms']:.1f} ms; "
-                f"per robot per step {row['messages_per_robot']:.1f} messages, "
-                f"{row['bytes_per_robot'] / 1e3:.1f} kB (flood "
-                f"{row['flood_messages_per_robot']:.1f}, {row['flood_bytes_per_robot'] / 1e3:.1f}"
-                f" kB); true min lambda2 "
-                f"{row['min_lambda2_true']:.2e}, min distance {row['min_dist_true']:.2f} m"
-            )
-    if greedy:
-        lines.append(
-            f"greedy range 12 m: local ~ N^{range_exponent(greedy, 'local'):.2f}, whole ~ "
-            f"N^{range_exponent(greedy, 'whole'):.2f}"
-        )
-    return lines
+        + f"estimate {row['estimate_ms']:.1f} ms; "
+        f"per robot per step {row['messages_per_robot']:.1f} messages, "
+        f"{row['bytes_per_robot'] / 1e3:.1f} kB (flood "
+        f"{row['flood_messages_per_robot']:.1f}, {row['flood_bytes_per_robot'] / 1e3:.1f}"
+        f" kB); true min lambda2 "
+        f"{row['min_lambda2_true']:.2e}, min distance {row['min_dist_true']:.2f} m"
+    )
 
 
 def scale_scenario(n: int, steps: int, estimation: str, planning: str = "parallel", rounds=3):
@@ -374,3 +378,34 @@ def _accuracy(result) -> dict:
     out = {k: float(np.mean([m[k] for m in late])) for k in keys}
     out.update({k: float(np.mean([m[k] for m in late])) for k in ("nees_robots", "nees_targets")})
     return out
+
+
+SECTIONS = (
+    Section(
+        "greedy-range",
+        lambda quick: bench_greedy_range(
+            (25, 50) if quick else (25, 50, 100, 200, 400), repeats=3 if quick else 10
+        ),
+        each(_greedy_range_line),
+        ("greedy_range",),
+        about(bench_greedy_range),
+        _greedy_range_notes,
+    ),
+    Section(
+        "team-scale",
+        lambda quick: (
+            bench_team_scale((10,) if quick else (10, 20, 50, 100), 4 if quick else 20)
+            + bench_parallel_agreement((10,) if quick else (10, 20, 50, 100), 2 if quick else 10)
+        ),
+        each({"team_scale": _team_scale_line, "parallel_agreement": _parallel_agreement_line}),
+        ("team_scale", "parallel_agreement"),
+        about(bench_team_scale) + " " + about(bench_parallel_agreement),
+    ),
+    Section(
+        "team-consensus",
+        lambda quick: bench_team_consensus((1,) if quick else (1, 3, 10), 6 if quick else None),
+        each(_team_consensus_line),
+        ("team_consensus",),
+        about(bench_team_consensus),
+    ),
+)

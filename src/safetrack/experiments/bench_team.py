@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from safetrack.config import Scenario, load_scenario
+from safetrack.experiments.bench_core import Section, about, each
 
 
 def team_scenario(n: int, steps: int) -> Scenario:
@@ -252,3 +253,32 @@ def tempfile_in(folder: str) -> str:
     import tempfile
 
     return tempfile.mkdtemp(dir=folder)
+
+
+PAPER = ("paper-n4m5", "paper-n5m5", "paper-n6m5")
+
+SECTIONS = (
+    Section(
+        "team",
+        lambda quick: bench_team((4,) if quick else (4, 6, 10), 4 if quick else 10),
+        each(format_team_row),
+        ("team",),
+        about(bench_team),
+    ),
+    Section(
+        "team-auth",
+        lambda quick: bench_team_auth(20 if quick else 200),
+        each(format_team_row),
+        ("team_auth",),
+        about(bench_team_auth),
+    ),
+    Section(
+        "team-loss",
+        lambda quick: bench_team_loss(
+            PAPER[:1] if quick else PAPER, (0.3,) if quick else (0.1, 0.3), 12 if quick else 50
+        ),
+        each(format_team_row),
+        ("team_loss", "team_relay"),
+        about(bench_team_loss),
+    ),
+)
