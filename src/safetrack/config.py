@@ -841,7 +841,7 @@ def check_scenario(scenario: Scenario, where: str) -> None:
     check_team(scenario, n, fail)
     check_gps(scenario, n, fail)
     if scenario.safety.enabled and robots is not None and n > 1:
-        from safetrack.safety.connectivity import algebraic_connectivity, min_distance
+        from safetrack.geometry import algebraic_connectivity, min_distance
 
         positions = np.asarray(robots, dtype=float)
         closest = min_distance(positions)

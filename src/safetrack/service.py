@@ -224,7 +224,7 @@ def serve(
         import zenoh
     except ImportError:
         raise InputError("serve: needs eclipse-zenoh (pip install 'safetrack[team]')") from None
-    from safetrack.team.zenoh_transport import session_config
+    from safetrack.zenoh_session import session_config
 
     config = session_config(listen=[listen])
     # Zenoh drops a message larger than this before it reaches us (its default: 1 GiB).

@@ -360,7 +360,7 @@ def _near_error(result) -> float | None:
         return None
     late = _late_steps(len(result.metrics))
     robots, targets = result.true_robots[late], result.true_targets[late]
-    arrays = result.team.get("arrays", {})
+    arrays = result.team.arrays or {}
     if "beliefs_targets" in arrays:
         estimates = arrays["beliefs_targets"][late][..., :2]  # (T, N, M, 2)
     else:

@@ -22,7 +22,7 @@ def bench_serve(requests: int = 200) -> list[dict]:
     import zenoh
 
     from safetrack.service import request
-    from safetrack.team.zenoh_transport import free_port, session_config
+    from safetrack.zenoh_session import free_port, session_config
 
     problem = benchmark_problem_json(10, 10)
     endpoint = f"tcp/127.0.0.1:{free_port()}"

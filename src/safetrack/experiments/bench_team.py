@@ -173,7 +173,8 @@ def _auth_round_trips(mode: str, folder: str, round_trips: int, payload_bytes: i
 
     import zenoh
 
-    from safetrack.team.zenoh_transport import Credentials, free_port, session_config
+    from safetrack.team.zenoh_transport import session_config  # the team's, as it opens them
+    from safetrack.zenoh_session import Credentials, free_port
 
     credentials = Credentials.make(tempfile_in(folder)) if mode == "usrpwd" else None
     scheme = "tls" if mode == "tls" else "tcp"

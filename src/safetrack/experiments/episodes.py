@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from safetrack.config import Scenario, validate
+from safetrack.geometry import algebraic_connectivity, pairwise_distances
 from safetrack.safety.cbf import margins
-from safetrack.safety.connectivity import algebraic_connectivity, pairwise_distances
 from safetrack.sim.loop import RunResult, run_scenario
 
 

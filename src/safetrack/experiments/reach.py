@@ -22,9 +22,9 @@ from types import SimpleNamespace
 import numpy as np
 
 from safetrack.estimation import make_estimator
+from safetrack.geometry import pairwise_distances
 from safetrack.models import SystemModel
 from safetrack.models.measurements import draw_measurements
-from safetrack.safety.connectivity import pairwise_distances
 from safetrack.sim.loop import initial_belief
 from safetrack.sim.metrics import estimate_metrics
 

@@ -43,15 +43,15 @@ import numpy as np
 from scipy import sparse
 
 from safetrack.config import SafetyConfig
-from safetrack.safety.connectivity import (
+from safetrack.geometry import (
     DISCONNECTED,
     algebraic_connectivity,
     closest_pair_between_components,
-    connectivity,
     laplacian_lambda2,
     pairwise_distances,
     weights,
 )
+from safetrack.safety.connectivity import connectivity
 
 # Penalty per unit of slack on a unit-gradient row: far above any multiplier these
 # problems reach (|u - u_des| is a few metres), so slacks are zero whenever rows are feasible.

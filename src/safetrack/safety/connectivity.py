@@ -21,50 +21,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse.csgraph import connected_components
 
-# lambda_2 at or below this is treated as a disconnected graph (rounding of eigvalsh).
-DISCONNECTED = 1e-9
-
-
-def pairwise_distances(positions: np.ndarray) -> np.ndarray:
-    """(N, N) distances between positions (N, 2)."""
-    delta = positions[:, None, :] - positions[None, :, :]
-    return np.sqrt(np.einsum("ijk,ijk->ij", delta, delta))
-
-
-def min_distance(positions: np.ndarray) -> float:
-    """The smallest distance between two of the positions (N, 2); inf for one robot."""
-    n = positions.shape[0]
-    if n < 2:
-        return float("inf")
-    d = pairwise_distances(positions)
-    return float(d[np.triu_indices(n, 1)].min())
-
-
-def weights(distances: np.ndarray, comm_range: float) -> np.ndarray:
-    """The adjacency (N, N) of a graph whose links have the given lengths (N, N); zero
-    diagonal. Nonincreasing in every length."""
-    d = distances
-    sigma = comm_range**4 / np.log(2.0)
-    inside = np.minimum(d, comm_range)  # keeps exp finite where the weight is 0 anyway
-    a = np.where(d <= comm_range, np.expm1((comm_range**2 - inside**2) ** 2 / sigma), 0.0)
-    np.fill_diagonal(a, 0.0)
-    return a
-
-
-def adjacency(
-    positions: np.ndarray, comm_range: float, margins: np.ndarray | float = 0.0
-) -> np.ndarray:
-    """Weighted adjacency A (N, N) at distances d_ij + margins_ij."""
-    return weights(pairwise_distances(positions) + margins, comm_range)
-
-
-def laplacian_lambda2(A: np.ndarray) -> float:
-    """lambda_2 of the Laplacian D - A of a weighted adjacency (N, N); 0 for one robot."""
-    if A.shape[0] < 2:
-        return 0.0
-    return float(np.linalg.eigvalsh(np.diag(A.sum(axis=1)) - A)[1])
+# The graph's geometry lives in the leaf safetrack.geometry (the configuration checks it
+# too); its names stay importable from here, beside the gradient the filter needs.
+from safetrack.geometry import (  # noqa: F401
+    DISCONNECTED,
+    adjacency,
+    algebraic_connectivity,
+    closest_pair_between_components,
+    laplacian_lambda2,
+    min_distance,
+    pairwise_distances,
+)
 
 
 @dataclass(frozen=True)
@@ -102,21 +70,3 @@ def connectivity(
     gap = (v2[:, None] - v2[None, :]) ** 2
     beta = np.einsum("ij,ijk->ik", da_dd * gap, unit)
     return Connectivity(lambda2, v2, A, beta)
-
-
-def algebraic_connectivity(
-    positions: np.ndarray, comm_range: float, margins: np.ndarray | float = 0.0
-) -> float:
-    """lambda_2 alone (N, 2) -> float; 0 for a single robot."""
-    return laplacian_lambda2(adjacency(positions, comm_range, margins))
-
-
-def closest_pair_between_components(
-    positions: np.ndarray, adjacency_matrix: np.ndarray
-) -> tuple[int, int]:
-    """The closest two robots that lie in different connected components."""
-    _, labels = connected_components(adjacency_matrix > 0, directed=False)
-    d = pairwise_distances(positions)
-    d = np.where(labels[:, None] != labels[None, :], d, np.inf)
-    i, j = np.unravel_index(np.argmin(d), d.shape)
-    return int(i), int(j)

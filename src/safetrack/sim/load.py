@@ -18,8 +18,14 @@ import numpy as np
 from safetrack.config import Scenario, position_count, validate
 from safetrack.errors import InputError
 from safetrack.estimation.belief import Belief
-from safetrack.sim.loop import RUN_ARRAYS, RunResult
-from safetrack.sim.metrics import COLUMNS
+from safetrack.results import (
+    COLUMNS,
+    NETWORK_COLUMNS,
+    RUN_ARRAYS,
+    TEAM_ARRAYS,
+    RunResult,
+    TeamRecord,
+)
 
 # The arrays a folder holds may take at most this much memory together, whatever its
 # scenario says (a team of 200 robots over 50 steps needs a tenth of it).
@@ -64,8 +70,6 @@ def load_run(folder: str | Path) -> RunResult:
     network: list[dict] = []
     team_arrays: tuple[str, ...] = ()
     if team is not None:
-        from safetrack.team.launch import NETWORK_COLUMNS, TEAM_ARRAYS
-
         network = _read_rows(folder / "network.csv", steps + 1, NETWORK_COLUMNS)
         team_arrays = TEAM_ARRAYS
     shapes = {
@@ -97,7 +101,7 @@ def load_run(folder: str | Path) -> RunResult:
         metrics=metrics,
         backend_metrics={**extras, "summary": backend} if extras or backend else {},
         network=network,
-        team={} if team is None else _team(team, arrays, team_arrays, n, steps, folder),
+        team=TeamRecord() if team is None else _team(team, arrays, team_arrays, n, steps, folder),
         posterior0=posterior0,
         **{key: arrays[key] for key in RUN_ARRAYS},
     )
@@ -281,7 +285,7 @@ def _npy_header(member) -> tuple[tuple[int, ...], np.dtype]:
 
 def _team(
     block: dict, arrays: dict, team_arrays: tuple[str, ...], n: int, steps: int, folder: Path
-) -> dict:
+) -> TeamRecord:
     """RunResult.team from summary.json's team block and the team arrays."""
     where = f"{folder / 'summary.json'}: team"
     for key in ("transport", "estimation", "planning"):
@@ -319,7 +323,7 @@ def _team(
             if not valid(block[key]):
                 raise InputError(f"{where}.{key}: not what a team run writes there")
             team[key] = block[key]
-    return team
+    return TeamRecord(**team)
 
 
 def _count(value) -> bool:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -23,55 +22,13 @@ from safetrack.estimation.gps import GpsGate
 from safetrack.models import SystemModel
 from safetrack.planning import PlanningProblem, get_planner
 from safetrack.planning.candidates import closed_loop_inputs
-from safetrack.safety.cbf import QPStatus, SafetyFilter
+from safetrack.results import RUN_ARRAYS, RunResult
+from safetrack.safety.cbf import SafetyFilter
 from safetrack.sim.metrics import estimate_metrics, planned_metrics, prior_row
 from safetrack.sim.world import World
 
 # Velocity prior of a constant-velocity target filter: mean 0, variance 1 (m/step)^2.
 _VELOCITY_PRIOR_VAR = 1.0
-
-
-@dataclass(frozen=True)
-class RunResult:
-    """Everything a run produced. Shapes: T steps, N robots, M targets, d target state.
-
-    true_robots (T+1, N, 2), est_robots (T+1, N, 2), robot_cov (T+1, 2N, 2N),
-    true_targets (T+1, M, 2), est_targets (T+1, M, d), target_cov (T+1, M, d, d),
-    u_des (T, N, 2), u (T, N, 2), gps_used (T+1, N) which robots' fixes reached the
-    filter (row 0: the measurement at t = 0); metrics: T+1 rows (row 0 is the prior).
-    posterior0: the belief after the measurement at t = 0, the one the first plan sees
-    (reference 1; the prior itself when ``scenario.sense_before_moving`` is off).
-    """
-
-    scenario: Scenario
-    true_robots: np.ndarray
-    est_robots: np.ndarray
-    robot_cov: np.ndarray
-    true_targets: np.ndarray
-    est_targets: np.ndarray
-    target_cov: np.ndarray
-    u_des: np.ndarray
-    u: np.ndarray
-    gps_used: np.ndarray
-    metrics: list[dict]
-    backend_metrics: dict = field(default_factory=dict)  # per-step extras of a backend
-    # Team mode (safetrack.team): network.csv rows, and the faults, transport and extra
-    # arrays (alive, every robot's own estimates) that summary.json and trajectory.npz add.
-    network: list[dict] = field(default_factory=list)
-    team: dict = field(default_factory=dict)
-    posterior0: Belief | None = None
-
-    def planned_on(self, t: int) -> tuple[np.ndarray, np.ndarray]:
-        """The robot mean (N, 2) and covariance (2N, 2N) that step t's plan and safety
-        filter saw: the belief after step t - 1 (after the measurement at t = 0 for the
-        first step)."""
-        if t == 1 and self.posterior0 is not None:
-            return self.posterior0.robot_mean, self.posterior0.robot_cov
-        return self.est_robots[t - 1], self.robot_cov[t - 1]
-
-    @property
-    def fallbacks(self) -> int:
-        return sum(row["qp_status"] == QPStatus.FALLBACK.value for row in self.metrics)
 
 
 def initial_belief(
@@ -195,20 +152,6 @@ def snapshot(scenario, t, world, belief, row, planned=None, network=None) -> dic
         "metrics": row,
         "network": network,
     }
-
-
-# The arrays of a RunResult, in trajectory.npz's order.
-RUN_ARRAYS = (
-    "true_robots",
-    "est_robots",
-    "robot_cov",
-    "true_targets",
-    "est_targets",
-    "target_cov",
-    "u_des",
-    "u",
-    "gps_used",
-)
 
 
 class _History:

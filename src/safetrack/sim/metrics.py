@@ -5,36 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from safetrack.estimation.belief import Belief
-from safetrack.safety.connectivity import algebraic_connectivity, min_distance
+from safetrack.geometry import algebraic_connectivity, min_distance
 
-COLUMNS = (
-    "step",
-    "sq_err_robots",
-    "sq_err_targets",
-    "trace_robots",
-    "trace_targets",
-    "lambda2_planned",
-    "lambda2_est",
-    "lambda2_true",
-    "min_dist_planned",
-    "min_dist_est",
-    "min_dist_true",
-    "plan_ms",
-    "safety_ms",
-    "estimate_ms",
-    "qp_status",
-    "qp_mode",
-    "qp_scale",
-    "qp_slack",
-    "qp_active",
-    "nees_robots",
-    "nees_targets",
-    "gps_fixes",
-    "gps_rejected",
-)
-
-# Columns that measure wall time and so differ between otherwise identical runs.
-TIMING_COLUMNS = ("plan_ms", "safety_ms", "estimate_ms")
+# metrics.csv's columns belong to the run's record; importable from here, beside the code
+# that computes them.
+from safetrack.results import COLUMNS, TIMING_COLUMNS  # noqa: F401
 
 
 def estimate_metrics(

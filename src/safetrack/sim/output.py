@@ -1,102 +1,18 @@
 """Writing a run to its folder (reference 4): metrics.csv, trajectory.npz,
 figures/, animation.gif and, last, summary.json. Every file is written to a temporary
 name and renamed when complete, so an interrupted run leaves nothing that looks finished.
-:mod:`safetrack.sim.load` reads a folder back."""
+:mod:`safetrack.sim.load` reads a folder back; :mod:`safetrack.results` holds what the
+files say (the columns, the CSV text, the summary)."""
 
 from __future__ import annotations
 
-import csv
-import io
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
 from safetrack.io import atomic_path, write_text
-from safetrack.sim.loop import RunResult
-from safetrack.sim.metrics import COLUMNS
-
-
-def summary(result: RunResult) -> dict:
-    from safetrack import __version__
-
-    after = result.metrics[1:] or result.metrics  # steps after the first update
-    col = lambda key, rows=after: [row[key] for row in rows]  # noqa: E731
-    finite_min = lambda values: float(min(values)) if values else math.nan  # noqa: E731
-    plan_ms = col("plan_ms")
-    statuses = col("qp_status")
-    return {
-        "scenario": result.scenario.model_dump(mode="json"),
-        "seed": result.scenario.seed,
-        "version": __version__,
-        "steps": len(result.metrics) - 1,
-        "final": {
-            key: result.metrics[-1][key]
-            for key in ("sq_err_robots", "sq_err_targets", "trace_robots", "trace_targets")
-        },
-        "min_lambda2": {
-            "planned": finite_min(col("lambda2_planned")),
-            "estimated": finite_min(col("lambda2_est")),
-            "true": finite_min(col("lambda2_true")),
-        },
-        "min_distance": {
-            "planned": finite_min(col("min_dist_planned")),
-            "estimated": finite_min(col("min_dist_est")),
-            "true": finite_min(col("min_dist_true")),
-        },
-        "plan_ms": {"mean": float(np.mean(plan_ms)), "max": float(np.max(plan_ms))},
-        # Mean NEES per dimension over the steps after the first update (1 = consistent).
-        "mean_nees": {
-            "robots": float(np.mean(col("nees_robots"))),
-            "targets": float(np.mean(col("nees_targets"))),
-        },
-        "qp": {status: statuses.count(status) for status in sorted(set(statuses))},
-        # GPS fixes that reached the filter and fixes the gate rejected, over the run
-        # (the measurement at t = 0 included).
-        "gps": {
-            "fixes": int(sum(col("gps_fixes", result.metrics))),
-            "rejected": int(sum(col("gps_rejected", result.metrics))),
-        },
-        "backend": result.backend_metrics.get("summary", {}),
-        **({"team": team_summary(result)} if result.network else {}),
-    }
-
-
-def team_summary(result: RunResult) -> dict:
-    """Team mode's headline numbers: transport, faults, radio totals, belief spread."""
-    rows = result.network[1:]
-    total = lambda key: int(sum(row[key] for row in rows))  # noqa: E731
-    steps = max(len(rows), 1)
-    return {
-        "transport": result.team["transport"],
-        "estimation": result.team["estimation"],
-        "planning": result.team["planning"],
-        **(
-            {"consensus_novel": result.team["consensus_novel"]}
-            if "consensus_novel" in result.team
-            else {}
-        ),
-        "faults": result.team["faults"],
-        "messages_delivered": total("messages_delivered"),
-        "messages_dropped": total("messages_dropped"),
-        "bytes_delivered_per_step": total("bytes_delivered") / steps,
-        "timeouts": total("timeouts"),
-        # What arrived and was dropped unused (reference 7.6), and inputs clipped to u_max.
-        **{
-            key: result.team[key]
-            for key in ("rejected_by_robots", "rejected_by_world", "inputs_clipped")
-            if key in result.team
-        },
-        "ended": result.team.get("ended"),
-        "max_belief_spread": {
-            "robots": max((row["belief_spread_robots"] for row in rows), default=0.0),
-            "targets": max((row["belief_spread_targets"] for row in rows), default=0.0),
-        },
-        "median_step_wall_ms": (
-            float(np.median([row["step_wall_ms"] for row in rows])) if rows else 0.0
-        ),
-    }
+from safetrack.results import NETWORK_COLUMNS, RunResult, metrics_csv, summary
 
 
 def _posterior0(result: RunResult) -> dict:
@@ -110,22 +26,6 @@ def _posterior0(result: RunResult) -> dict:
         "posterior0_targets": b.target_mean,
         "posterior0_target_cov": b.target_cov,
     }
-
-
-def csv_columns(rows: list[dict], known: tuple[str, ...] = COLUMNS) -> list[str]:
-    """The header of the CSV file of ``rows``: ``known``, then a backend's columns in order."""
-    extra = [k for row in rows for k in row if k not in known]
-    return list(known) + list(dict.fromkeys(extra))
-
-
-def metrics_csv(rows: list[dict], known: tuple[str, ...] = COLUMNS) -> str:
-    buffer = io.StringIO()
-    columns = csv_columns(rows, known)
-    writer = csv.DictWriter(buffer, fieldnames=columns, restval="", lineterminator="\n")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in row.items()})
-    return buffer.getvalue()
 
 
 def write_figures(result: RunResult, out: str | Path) -> list[Path]:
@@ -178,8 +78,6 @@ def write_run(
                 **result.team.get("arrays", {}),
             )
     if result.network:
-        from safetrack.team.launch import NETWORK_COLUMNS
-
         write_text(out / "network.csv", metrics_csv(result.network, NETWORK_COLUMNS))
     write_figures(result, out)
     if mcap:

@@ -25,6 +25,7 @@ import numpy as np
 from safetrack.config import QuadrotorConfig, Scenario
 from safetrack.errors import InputError
 from safetrack.models.sensors import wrap_angle
+from safetrack.results import QUADROTOR_COLUMNS
 
 try:
     from rotorpy.controllers.quadrotor_control import SE3Control
@@ -35,7 +36,7 @@ except ImportError:  # the `quad` extra is not installed
 
 GRAVITY = 9.81
 # The metrics.csv columns this backend adds to every step after the first.
-STEP_COLUMNS = ("tracking_error_max", "altitude_min", "altitude_max")
+STEP_COLUMNS = QUADROTOR_COLUMNS
 
 
 def min_jerk(s: float) -> tuple[float, float, float]:

@@ -28,12 +28,19 @@ import numpy as np
 
 from safetrack.config import Scenario
 from safetrack.estimation.belief import Belief
+from safetrack.geometry import algebraic_connectivity, min_distance
 from safetrack.models import SystemModel
 from safetrack.models.measurements import Measurements
 from safetrack.planning.candidates import closed_loop_inputs
+from safetrack.results import (  # noqa: F401 (NETWORK_COLUMNS: the command line's too)
+    NETWORK_COLUMNS,
+    RUN_ARRAYS,
+    TEAM_ARRAYS,
+    RunResult,
+    TeamRecord,
+)
 from safetrack.safety.cbf import QPStatus
-from safetrack.safety.connectivity import algebraic_connectivity, min_distance
-from safetrack.sim.loop import RUN_ARRAYS, RunResult, initial_belief
+from safetrack.sim.loop import initial_belief
 from safetrack.sim.metrics import estimate_metrics, planned_metrics, prior_row
 from safetrack.sim.world import World
 from safetrack.team.checks import (
@@ -48,31 +55,6 @@ from safetrack.team.protocol import RecordError, answers
 from safetrack.team.radio import Radio, RadioCounts
 from safetrack.team.transport import make_transport
 
-NETWORK_COLUMNS = (
-    "step",
-    "live_robots",
-    "sub_rounds",
-    "plan_sub_rounds",
-    "colours",
-    "messages_sent",
-    "messages_delivered",
-    "messages_dropped",
-    "bytes_delivered",
-    "bytes_sent",
-    "bytes_sent_max",
-    "compute_ms_median",
-    "compute_ms_max",
-    "belief_spread_robots",
-    "belief_spread_targets",
-    "step_wall_ms",
-    "timeouts",
-    "transport_bytes",
-    "records_rejected",
-    "replies_rejected",
-    "inputs_clipped",
-)
-# trajectory.npz's additions in team mode (see _TeamHistory).
-TEAM_ARRAYS = ("alive", "beliefs_robots", "beliefs_targets")
 # The worst status of the robots' filters is the step's (solved < relaxed < fallback).
 _SEVERITY = {s.value: k for k, s in enumerate(QPStatus)}
 
@@ -638,7 +620,7 @@ class _TeamHistory:
             metrics=self.metrics,
             backend_metrics=extras,
             network=self.network,
-            team={"faults": faults, "transport": transport, "arrays": team_arrays, **modes},
+            team=TeamRecord(faults=faults, transport=transport, arrays=team_arrays, **modes),
             posterior0=posterior0,
             **arrays,
         )

@@ -35,21 +35,17 @@ other directly and this transport's world side would not exist.
 from __future__ import annotations
 
 import contextlib
-import json
 import multiprocessing
-import os
 import queue
-import secrets
 import shutil
-import socket
 import struct
 import sys
 import tempfile
 import time
 import uuid
 from collections import Counter
-from dataclasses import dataclass
 
+from safetrack import zenoh_session
 from safetrack.errors import SafetrackError
 from safetrack.team.messages import (
     MAX_PAYLOAD,
@@ -64,6 +60,7 @@ from safetrack.team.messages import (
     encode,
 )
 from safetrack.team.protocol import Phase, ProtocolError, RecordError, answers
+from safetrack.zenoh_session import Credentials, free_port
 
 _SEQ = struct.Struct(">Q")
 START_TIMEOUT = 120.0  # s for every robot process to come up (imports and compilation)
@@ -78,60 +75,12 @@ class TransportError(SafetrackError):
     """The robot processes could not be brought up or reached."""
 
 
-@dataclass(frozen=True)
-class Credentials:
-    """A run's Zenoh user-password credentials: what a session presents (``user``,
-    ``password``) and the dictionary file a listening session checks others against."""
-
-    user: str
-    password: str
-    dictionary: str  # path of the file "user:password", mode 0600
-
-    @classmethod
-    def make(cls, folder: str) -> Credentials:
-        user, password = "safetrack", secrets.token_urlsafe(32)
-        path = os.path.join(folder, "credentials")
-        descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        with os.fdopen(descriptor, "w") as file:
-            file.write(f"{user}:{password}\n")
-        return cls(user, password, path)
-
-
-def session_config(
-    listen: list[str] = (),
-    connect: list[str] = (),
-    mode: str = "peer",
-    gossip: bool = False,
-    credentials: Credentials | None = None,
-):
-    """A session on explicit endpoints, with multicast scouting off (and gossip unless
-    asked for: it only tells peers of endpoints they already could reach); with
-    ``credentials`` it presents them and admits only sessions that present them too."""
-    import zenoh
-
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(mode))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", json.dumps(gossip))
-    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    if credentials is not None:
-        # A team session takes no message longer than a record may be (Zenoh's own
-        # default is 1 GiB): a longer one is dropped by Zenoh before it is buffered.
-        config.insert_json5("transport/link/rx/max_message_size", str(MAX_PAYLOAD + 64))
-        usrpwd = {
-            "user": credentials.user,
-            "password": credentials.password,
-            "dictionary_file": credentials.dictionary,
-        }
-        config.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
-    return config
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
+def session_config(*, credentials: Credentials | None = None, **options):
+    """:func:`safetrack.zenoh_session.session_config` for the team's sessions: with
+    ``credentials`` it also takes no message longer than a record may be (Zenoh's own
+    default is 1 GiB), so a longer one is dropped by Zenoh before it is buffered."""
+    limit = MAX_PAYLOAD + 64 if credentials is not None else None
+    return zenoh_session.session_config(credentials=credentials, max_message_size=limit, **options)
 
 
 def frame(seq: int, record) -> bytes:

@@ -218,13 +218,11 @@ def row_schema(title: str, columns) -> dict:
 
 def live_columns(scenario) -> list[str]:
     """The metrics.csv columns a run of ``scenario`` will have, known before it runs."""
-    from safetrack.sim.metrics import COLUMNS
+    from safetrack.results import COLUMNS, QUADROTOR_COLUMNS
 
     columns = list(COLUMNS)
     if scenario.backend == "quadrotor":
-        from safetrack.sim.quadrotor import STEP_COLUMNS
-
-        columns += STEP_COLUMNS
+        columns += QUADROTOR_COLUMNS
     return columns
 
 
@@ -264,13 +262,11 @@ def write_mcap(result, path: str | Path) -> Path:
     from foxglove.mcap import MCAPWriteOptions
 
     from safetrack.io import atomic_path
-    from safetrack.sim.output import csv_columns
+    from safetrack.results import NETWORK_COLUMNS, csv_columns
 
     path = Path(path)
     network_columns = None
     if result.network:
-        from safetrack.team.launch import NETWORK_COLUMNS
-
         network_columns = csv_columns(result.network, NETWORK_COLUMNS)
     with atomic_path(path) as tmp:
         context = foxglove.Context()
@@ -325,7 +321,7 @@ class LiveView:
         foxglove, _ = _sdk()
         from foxglove.websocket import ServerListener
 
-        from safetrack.sim.metrics import COLUMNS
+        from safetrack.results import COLUMNS
 
         subscribed = self.subscribed = threading.Event()
 
