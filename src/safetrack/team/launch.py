@@ -142,26 +142,164 @@ def run_team(
     ``team.transport`` names (tests record what a node was sent with it); ``observer`` is
     called as in :func:`safetrack.sim.loop.run_scenario` (the lowest live robot's belief,
     every live robot's own planned position)."""
-    rng = np.random.default_rng(scenario.seed)
-    model = SystemModel.from_config(scenario.model, scenario.dt)
-    world = World(scenario, model, rng)
-    prior = initial_belief(scenario, model, world, rng)
-    n, m = prior.n_robots, prior.n_targets
-    alive = np.ones(n, dtype=bool)
-    radio = Radio(n, scenario.safety.comm_range, scenario.network.loss, scenario.seed)
-    failing: dict[int, list[int]] = {}
-    for failure in scenario.failures:
-        failing.setdefault(failure.step, []).append(failure.robot)
-    briefings = {i: _briefing(scenario, prior, i) for i in range(n)}
-    history = _TeamHistory(n, m)
-    faults: list[dict] = []
-    comm_range = scenario.safety.comm_range
+    run = _TeamRun(scenario, transport, observer)
+    ended = None
+    with run.transport, closing(run.world):
+        run.transport.start(run.briefings)
+        run.first_row()
+        for t in range(1, scenario.steps + 1):
+            if not run.step(t):
+                ended = f"all robots lost at step {t}"
+                break
+            if progress is not None:
+                progress(t)
+    return run.result(ended)
 
-    if transport is None:
-        transport = make_transport(scenario.team.transport, scenario.team.step_timeout)
-    team = Team(
-        robots=n,
-        targets=m,
+
+class _TeamRun:
+    """The state of one team run: the world with its Generator (drawn from in the
+    centralized loop's order), the radio, membership, the checked exchange and the history."""
+
+    def __init__(self, scenario: Scenario, transport, observer):
+        self.scenario, self.observer = scenario, observer
+        self.rng = rng = np.random.default_rng(scenario.seed)
+        self.model = model = SystemModel.from_config(scenario.model, scenario.dt)
+        self.world = world = World(scenario, model, rng)
+        self.prior = prior = initial_belief(scenario, model, world, rng)
+        self.n, self.m = n, m = prior.n_robots, prior.n_targets
+        self.alive = np.ones(n, dtype=bool)
+        self.radio = Radio(n, scenario.safety.comm_range, scenario.network.loss, scenario.seed)
+        self.failing: dict[int, list[int]] = {}
+        for failure in scenario.failures:
+            self.failing.setdefault(failure.step, []).append(failure.robot)
+        self.briefings = {i: _briefing(scenario, prior, i) for i in range(n)}
+        self.history = _TeamHistory(n, m)
+        self.faults: list[dict] = []
+        self.comm_range = scenario.safety.comm_range
+        if transport is None:
+            transport = make_transport(scenario.team.transport, scenario.team.step_timeout)
+        self.transport = transport
+        self.books = CheckedExchange(
+            transport, _team_shape(scenario, model, prior), scenario.robots.u_max
+        )
+        self.reports: dict = {}
+        self.posterior0: Belief | None = None
+
+    def first_row(self) -> None:
+        """Row 0: the prior, and (sensing before moving) the robots' first measurement."""
+        scenario, world, alive, m = self.scenario, self.world, self.alive, self.m
+        prior_reports = {i: _prior_report(self.prior, i) for i in range(self.n)}
+        row = prior_row(self.prior, world.robot_positions, world.target_positions, self.comm_range)
+        counts, sub_rounds, start = RadioCounts(), 0, time.perf_counter()
+        reports = prior_reports
+        before = _counts(self.transport, self.books)
+        if scenario.sense_before_moving:  # reference 1: every robot measures, then relays
+            reports, sub_rounds = _estimate_phase(
+                self.books, self.radio, world, alive, 0, self.rng, counts, scenario, reports
+            )
+            row.update(_gps_counts(reports, alive))
+        network = _network_row(
+            0,
+            alive,
+            (sub_rounds, 0, 0),
+            counts,
+            reports,
+            {},
+            1e3 * (time.perf_counter() - start),
+            _delta(before, _counts(self.transport, self.books)),
+            m,
+        )
+        self.history.record(world, alive, prior_reports, row, network, gps_from=reports)
+        self.reports = reports
+        self.posterior0 = report_belief(reports[0])
+        if self.observer is not None:
+            self.observer(self.history.snapshot(scenario, 0))
+
+    def step(self, t: int) -> bool:
+        """Step t: failures, planning, the world's move, estimation, the rows; False (and
+        nothing recorded) when no robot is left."""
+        scenario, world, alive, books, rng = (
+            self.scenario,
+            self.world,
+            self.alive,
+            self.books,
+            self.rng,
+        )
+        start = time.perf_counter()
+        before = _counts(self.transport, books)
+        live = self._lose_robots(t)
+        if not live:
+            return False
+        counts = RadioCounts()
+        inbox, plan_sub_rounds = _sub_rounds(
+            books, self.radio, world, alive, t, "plan", counts, _plan_rounds(scenario, len(live))
+        )
+        sub_rounds = plan_sub_rounds
+        actions = books.exchange({i: EndPhase(t, "plan", inbox[i]) for i in live})
+        u = np.zeros((self.n, 2))
+        for i in live:
+            if actions.get(i) is not None:
+                u[i] = books.applied(actions[i].u)
+        world.step(u, rng)
+        previous = self.reports
+        reports, used = _estimate_phase(
+            books, self.radio, world, alive, t, rng, counts, scenario, previous
+        )
+        sub_rounds += used
+        self.reports = reports
+        row = _metrics_row(t, reports, previous, actions, u, world, alive, self.comm_range)
+        row.update(world.step_metrics())
+        row.update(_gps_counts(reports, alive))
+        network = _network_row(
+            t,
+            alive,
+            (sub_rounds, plan_sub_rounds, _colours(actions)),
+            counts,
+            reports,
+            actions,
+            1e3 * (time.perf_counter() - start),
+            _delta(before, _counts(self.transport, books)),
+            self.m,
+        )
+        self.history.record(world, alive, reports, row, network, u, actions)
+        if self.observer is not None:
+            self.observer(self.history.snapshot(scenario, t, _planned(previous, u, alive)))
+        return True
+
+    def _lose_robots(self, t: int) -> list[int]:
+        """Kill the robots whose failure is at step t, mark those the transport lost;
+        the live robots left."""
+        for robot in self.failing.get(t, []):
+            if not self.alive[robot]:
+                continue
+            noticed = self.transport.kill(robot)
+            self.alive[robot] = False
+            self.faults.append({"robot": robot, "step": t, "kind": "killed", "noticed_s": noticed})
+        for robot in sorted(self.transport.lost()):
+            self.alive[robot] = False
+            self.faults.append({"robot": robot, "step": t, "kind": "died", "noticed_s": None})
+        return np.flatnonzero(self.alive).tolist()
+
+    def result(self, ended: str | None) -> RunResult:
+        scenario = self.scenario
+        extras: dict = getattr(self.world.robots, "metrics", lambda: {})()
+        modes: dict[str, Any] = {
+            "estimation": scenario.team.estimation,
+            "planning": planning_used(scenario)[0],
+        }
+        if scenario.team.estimation == "consensus":
+            modes["consensus_novel"] = scenario.team.novel
+        modes.update(self.books.totals(), ended=ended)
+        return self.history.result(
+            scenario, extras, self.faults, scenario.team.transport, self.posterior0, modes
+        )
+
+
+def _team_shape(scenario: Scenario, model: SystemModel, prior: Belief) -> Team:
+    """What the world checks the robots' answers against: the team's sizes and limits."""
+    return Team(
+        robots=prior.n_robots,
+        targets=prior.n_targets,
         target_dim=prior.target_mean.shape[1],
         candidates=len(closed_loop_inputs(scenario.planner.candidates, scenario.robots.u_max)),
         robot_z=len(model.robot_sensor.angular),
@@ -169,110 +307,6 @@ def run_team(
         consensus_lag=scenario.team.consensus_lag,
         u_max=scenario.robots.u_max,
     )
-    books = CheckedExchange(transport, team, scenario.robots.u_max)
-    ended = None
-    with transport, closing(world):
-        transport.start(briefings)
-        prior_reports = {i: _prior_report(prior, i) for i in range(n)}
-        row = prior_row(prior, world.robot_positions, world.target_positions, comm_range)
-        counts, sub_rounds, start = RadioCounts(), 0, time.perf_counter()
-        reports = prior_reports
-        before = _counts(transport, books)
-        if scenario.sense_before_moving:  # reference 1: every robot measures, then relays
-            reports, sub_rounds = _estimate_phase(
-                books, radio, world, alive, 0, rng, counts, scenario, reports
-            )
-            row.update(_gps_counts(reports, alive))
-        history.record(
-            world,
-            alive,
-            prior_reports,
-            row,
-            _network_row(
-                0,
-                alive,
-                (sub_rounds, 0, 0),
-                counts,
-                reports,
-                {},
-                1e3 * (time.perf_counter() - start),
-                _delta(before, _counts(transport, books)),
-                m,
-            ),
-            gps_from=reports,
-        )
-        posterior0 = report_belief(reports[0])
-        if observer is not None:
-            observer(history.snapshot(scenario, 0))
-        for t in range(1, scenario.steps + 1):
-            start = time.perf_counter()
-            before = _counts(transport, books)
-            for robot in failing.get(t, []):
-                if not alive[robot]:
-                    continue
-                noticed = transport.kill(robot)
-                alive[robot] = False
-                faults.append({"robot": robot, "step": t, "kind": "killed", "noticed_s": noticed})
-            for robot in sorted(transport.lost()):
-                alive[robot] = False
-                faults.append({"robot": robot, "step": t, "kind": "died", "noticed_s": None})
-            live = np.flatnonzero(alive).tolist()
-            if not live:
-                ended = f"all robots lost at step {t}"
-                break
-            counts, sub_rounds = RadioCounts(), 0
-
-            inbox, plan_sub_rounds = _sub_rounds(
-                books, radio, world, alive, t, "plan", counts, _plan_rounds(scenario, len(live))
-            )
-            sub_rounds += plan_sub_rounds
-            actions = books.exchange({i: EndPhase(t, "plan", inbox[i]) for i in live})
-            u = np.zeros((n, 2))
-            for i in live:
-                if actions.get(i) is not None:
-                    u[i] = books.applied(actions[i].u)
-            world.step(u, rng)
-            previous = reports
-            reports, used = _estimate_phase(
-                books, radio, world, alive, t, rng, counts, scenario, previous
-            )
-            sub_rounds += used
-
-            row = _metrics_row(t, reports, previous, actions, u, world, alive, comm_range)
-            row.update(world.step_metrics())
-            row.update(_gps_counts(reports, alive))
-            history.record(
-                world,
-                alive,
-                reports,
-                row,
-                _network_row(
-                    t,
-                    alive,
-                    (sub_rounds, plan_sub_rounds, _colours(actions)),
-                    counts,
-                    reports,
-                    actions,
-                    1e3 * (time.perf_counter() - start),
-                    _delta(before, _counts(transport, books)),
-                    m,
-                ),
-                u,
-                actions,
-            )
-            if observer is not None:
-                observer(history.snapshot(scenario, t, _planned(previous, u, alive)))
-            if progress is not None:
-                progress(t)
-    extras: dict = getattr(world.robots, "metrics", lambda: {})()
-    modes: dict[str, Any] = {
-        "estimation": scenario.team.estimation,
-        "planning": planning_used(scenario)[0],
-    }
-    if scenario.team.estimation == "consensus":
-        modes["consensus_novel"] = scenario.team.novel
-    modes.update(books.totals(), ended=ended)
-    return history.result(scenario, extras, faults, scenario.team.transport, posterior0, modes)
 
 
 def planning_used(scenario: Scenario) -> tuple[str, str | None]:

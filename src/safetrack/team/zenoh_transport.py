@@ -44,6 +44,8 @@ import tempfile
 import time
 import uuid
 from collections import Counter
+from multiprocessing.process import BaseProcess
+from typing import TYPE_CHECKING, Any
 
 from safetrack import zenoh_session
 from safetrack.errors import SafetrackError
@@ -61,6 +63,9 @@ from safetrack.team.messages import (
 )
 from safetrack.team.protocol import Phase, ProtocolError, RecordError, answers
 from safetrack.zenoh_session import Credentials, free_port
+
+if TYPE_CHECKING:
+    from safetrack.team.node import RobotNode
 
 _SEQ = struct.Struct(">Q")
 START_TIMEOUT = 120.0  # s for every robot process to come up (imports and compilation)
@@ -111,8 +116,8 @@ class ZenohTransport:
     def __init__(self, step_timeout: float, run_id: str | None = None):
         self.step_timeout = step_timeout
         self.prefix = f"safetrack/{run_id or uuid.uuid4().hex[:12]}"
-        self.processes: dict[int, multiprocessing.Process] = {}
-        self.session = None
+        self.processes: dict[int, BaseProcess] = {}
+        self.session: Any = None  # the world's zenoh.Session while started
         self.publishers: dict = {}
         self._keep: list = []  # subscribers and the world's token, alive with the session
         self.replies: queue.Queue = queue.Queue()
@@ -367,7 +372,7 @@ class _Inbox:
 
     def __init__(self, robot: int):
         self.robot = robot
-        self.node = None
+        self.node: RobotNode | None = None
         self.seq: int | None = None  # the last event's sequence number
         self.early: Counter[str] = Counter()  # dropped before the node exists
 
@@ -459,8 +464,9 @@ def _serve(endpoint: str, prefix: str, robot: int, credentials: Credentials) -> 
             listen=["tcp/127.0.0.1:0"], connect=[endpoint], gossip=True, credentials=credentials
         )
     )
+    keep: list[Any] = []  # the subscribers and the token, alive with the session
     try:
-        keep = [
+        keep += [
             session.declare_subscriber(f"{prefix}/robot/{robot}/event", offer),
             session.liveliness().declare_subscriber(
                 f"{prefix}/alive/**",
@@ -483,7 +489,9 @@ def _serve(endpoint: str, prefix: str, robot: int, credentials: Credentials) -> 
                 if key == f"{prefix}/alive/world":
                     return
                 node = world.node
-                peer = key_robot(key, node.sizes.robots) if node is not None else None
+                if node is None:  # (not briefed yet: a death means nothing to it)
+                    continue
+                peer = key_robot(key, node.sizes.robots)
                 if peer is not None and peer != robot and key == f"{prefix}/alive/robot/{peer}":
                     for answer in node.handle(Lost(peer)):
                         publisher.put(frame(0, answer))
@@ -498,5 +506,5 @@ def _serve(endpoint: str, prefix: str, robot: int, credentials: Credentials) -> 
             for answer in out:
                 publisher.put(frame(seq, answer))
     finally:
-        keep = None
+        keep.clear()
         session.close()
