@@ -42,9 +42,19 @@ LAYERS = (
 
 def safetrack_imports(path: Path) -> set[str]:
     """Every safetrack module ``path`` imports, at any level of the file: ``from a import
-    b`` names the module a.b when b is one, else a."""
+    b`` names the module a.b when b is one, else a. Imports under ``if TYPE_CHECKING:``
+    never run (they name types for annotations) and are left out."""
     names = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    tree = ast.parse(path.read_text())
+    typing_only = {
+        id(inner)
+        for block in ast.walk(tree)
+        if isinstance(block, ast.If) and ast.unparse(block.test).endswith("TYPE_CHECKING")
+        for inner in ast.walk(block)
+    }
+    for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
         if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("safetrack"):
             for alias in node.names:
                 sub = f"{node.module}.{alias.name}"

@@ -35,10 +35,10 @@ def test_the_registry_lists_every_section_and_kind_of_row():
         "greedy", "qp", "step", "greedy_gap", "loop", "nees", "quadrotor", "safety",
         "gps-first-step", "gps-episodes", "gps-outage", "gps-fault", "team", "team_loss",
         "team_relay", "quadrotor_fidelity", "serve", "cold_plan", "greedy_range", "team_scale",
-        "parallel_agreement", "team_consensus", "team_auth",
+        "parallel_agreement", "team_consensus", "team_auth", "association",
     }  # fmt: skip
     assert kinds == expected
-    assert len(SECTIONS) == 18  # loop-quadrotor prints "loop" rows with backend quadrotor
+    assert len(SECTIONS) == 19  # loop-quadrotor prints "loop" rows with backend quadrotor
     assert all(section.about for section in SECTIONS.values())
 
 
@@ -183,6 +183,19 @@ def test_team_auth():
 def test_team_loss():
     rows, _ = quick("team-loss")
     assert {row["section"] for row in rows} == {"team_loss", "team_relay"}
+
+
+def test_association():
+    rows, printed = quick("association")
+    assert {row["tracks"] for row in rows} == {5, 20} and {row["clutter"] for row in rows} == {
+        0,
+        10,
+        30,
+    }
+    for row in rows:  # the same marginals as every joint event's sum and as Stone Soup's
+        assert row.get("vs_enumerated", 0.0) < 1e-9 and row["vs_JPDAwithEHM2"] < 1e-6
+        assert ("JPDA_ms" in row) == (row["tracks"] <= 10)
+        assert f"| {row['tracks']} | {row['clutter']} | {row['largest_cluster']} |" in printed
 
 
 def test_the_markdown_page_names_the_code_and_machine_and_holds_every_row(tmp_path, capsys):

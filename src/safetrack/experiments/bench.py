@@ -7,13 +7,27 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from safetrack.experiments import bench_central, bench_gps, bench_scale, bench_service, bench_team
+from safetrack.experiments import (
+    bench_association,
+    bench_central,
+    bench_gps,
+    bench_scale,
+    bench_service,
+    bench_team,
+)
 from safetrack.experiments.bench_core import Section
 from safetrack.io import write_text
 
 SECTIONS: dict[str, Section] = {
     section.name: section
-    for module in (bench_central, bench_gps, bench_service, bench_scale, bench_team)
+    for module in (
+        bench_central,
+        bench_gps,
+        bench_service,
+        bench_scale,
+        bench_team,
+        bench_association,
+    )
     for section in module.SECTIONS
 }
 

@@ -9,6 +9,7 @@ import time
 import numpy as np
 
 from safetrack.estimation.association import gate_threshold, jpda, jpda_enumerated
+from safetrack.experiments.bench_core import Section, about
 
 AREA = 50.0  # m, the side of the square the tracks and the clutter lie in
 SIGMA = 1.0  # m, a detection's standard deviation per axis
@@ -116,3 +117,21 @@ def format_association_rows(rows: list[dict]) -> list[str]:
             f"| {ehm2} | {full} | {diffs} |"
         )
     return lines
+
+
+def _run(quick: bool) -> list[dict]:
+    from safetrack.experiments.stone_soup import _need_stone_soup
+
+    _need_stone_soup()
+    return bench_association(tracks=(5, 20) if quick else (5, 10, 20, 50), scans=5 if quick else 20)
+
+
+SECTIONS = (
+    Section(
+        "association",
+        _run,
+        format_association_rows,
+        ("association",),
+        about(bench_association),
+    ),
+)

@@ -10,6 +10,18 @@ import numpy as np
 _WHEN = datetime.datetime(2026, 1, 1)
 
 
+def _need_stone_soup() -> None:
+    """Stone Soup is a test and bench peer (the `dev` extra): say so if it is missing."""
+    try:
+        import stonesoup  # noqa: F401
+    except ImportError:
+        from safetrack.errors import InputError
+
+        raise InputError(
+            "bench --sections association: needs Stone Soup (pip install 'safetrack[dev]')"
+        ) from None
+
+
 def stone_soup_jpda(name: str, weights: np.ndarray, miss: np.ndarray) -> np.ndarray:
     """Stone Soup's marginals (T, D + 1), column 0 the miss, of the associator ``name``
     (``JPDA`` or ``JPDAwithEHM2``) on weights (T, D) and miss weights (T,)."""

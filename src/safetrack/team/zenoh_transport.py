@@ -446,6 +446,20 @@ def _complain(robot: int, what: str) -> None:
     print(f"safetrack robot {robot}: {what}", file=sys.stderr, flush=True)
 
 
+def _withdrawn(world: _Inbox, key: str, prefix: str, robot: int) -> list | None:
+    """A liveliness token withdrawn: None if it was the world's (the run is over), else
+    what the robot's node answers (a peer's death, once briefed; nothing otherwise)."""
+    if key == f"{prefix}/alive/world":
+        return None
+    node = world.node
+    if node is None:  # (not briefed yet: a death means nothing to it)
+        return []
+    peer = key_robot(key, node.sizes.robots)
+    if peer is None or peer == robot or key != f"{prefix}/alive/robot/{peer}":
+        return []
+    return node.handle(Lost(peer))
+
+
 def _serve(endpoint: str, prefix: str, robot: int, credentials: Credentials) -> None:
     import zenoh
 
@@ -486,15 +500,11 @@ def _serve(endpoint: str, prefix: str, robot: int, credentials: Credentials) -> 
                 _, key, kind = item
                 if kind != zenoh.SampleKind.DELETE:
                     continue
-                if key == f"{prefix}/alive/world":
+                answers = _withdrawn(world, key, prefix, robot)
+                if answers is None:
                     return
-                node = world.node
-                if node is None:  # (not briefed yet: a death means nothing to it)
-                    continue
-                peer = key_robot(key, node.sizes.robots)
-                if peer is not None and peer != robot and key == f"{prefix}/alive/robot/{peer}":
-                    for answer in node.handle(Lost(peer)):
-                        publisher.put(frame(0, answer))
+                for answer in answers:
+                    publisher.put(frame(0, answer))
                 continue
             while overflow[0]:
                 overflow[0] -= 1
