@@ -92,3 +92,12 @@ def spread(problem, rng, size):
     target_mean[:, :2] = rng.uniform(0, size, (b.n_targets, 2))
     belief = type(b)(rng.uniform(0, size, (b.n_robots, 2)), b.robot_cov, target_mean, b.target_cov)
     return PlanningProblem(belief, problem.model, problem.planner, problem.candidates)
+
+
+def n20(steps, **team):
+    """The built-in team-n20m20-range for ``steps`` steps with these `team:` settings."""
+    from safetrack.config import Scenario, load_scenario
+
+    data = load_scenario("team-n20m20-range", steps=steps).model_dump(mode="json")
+    data["team"].update(team)
+    return Scenario.model_validate(data)

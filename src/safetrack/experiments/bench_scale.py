@@ -7,6 +7,7 @@ import numpy as np
 
 from safetrack.config import CandidatesConfig, ModelConfig, PlannerConfig
 from safetrack.estimation.belief import Belief
+from safetrack.experiments.accuracy import accuracy, late_rows, late_steps, with_team
 from safetrack.experiments.bench_core import Section, about, each, timed
 from safetrack.models import SystemModel
 from safetrack.planning import PlanningProblem
@@ -172,7 +173,7 @@ def _run_row(section: str, result, extra: dict) -> dict:
     n = result.true_robots.shape[1]
     live = np.array([r["live_robots"] for r in network])
     median = lambda rows, key: float(np.median([r[key] for r in rows]))  # noqa: E731
-    late = _late(result.metrics)
+    late = late_rows(result.metrics)
     return {
         "section": section,
         "N": n,
@@ -308,18 +309,18 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
             key = tuple(sorted(filter_.items()))
             # The choices are exchanged (parallel; sequential without a sensing range), so
             # that robots whose beliefs differ still plan one joint input.
-            base = _with_team(scenario.model_copy(update={"model": model}), planning="parallel")
+            base = with_team(scenario.model_copy(update={"model": model}), planning="parallel")
             if key not in references:  # the target pass changes neither of these
-                flood = run_team(_with_team(base, estimation="flood"))
+                flood = run_team(with_team(base, estimation="flood"))
                 reference = run_scenario(base)
                 references[key] = (
-                    {**_accuracy(reference), "sq_err_near": _near_error(reference)},
+                    {**accuracy(reference), "sq_err_near": _near_error(reference)},
                     _run_row("team_consensus", flood, {}),
                 )
             central, flood = references[key]
             for L in rounds:
                 team = {"estimation": "consensus", "consensus_rounds": L, **variant}
-                result = run_team(_with_team(base, **team))
+                result = run_team(with_team(base, **team))
                 extra = {"scenario": name, "rounds": L, "variant": label}
                 row = _run_row("team_consensus", result, extra)
                 for key in ("sq_err_robots", "sq_err_targets", "trace_robots", "trace_targets"):
@@ -327,27 +328,13 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
                 for key in ("nees_robots", "nees_targets", "sq_err_near"):
                     row["central_" + key] = central[key]
                 row["sq_err_near"] = _near_error(result)
-                bound = reach_bound(result, L, _late_steps(len(result.metrics)))
+                bound = reach_bound(result, L, late_steps(len(result.metrics)))
                 for key in ("sq_err_robots", "sq_err_targets", "trace_robots", "trace_targets"):
                     row["reach_" + key + "_ratio"] = bound[key + "_ratio"]
                 row["flood_bytes_per_robot"] = flood["bytes_per_robot"]
                 row["flood_messages_per_robot"] = flood["messages_per_robot"]
                 rows.append(row)
     return rows
-
-
-def _with_team(scenario, **team):
-    return scenario.model_copy(update={"team": scenario.team.model_copy(update=team)})
-
-
-def _late(metrics: list[dict]) -> list[dict]:
-    """The rows that judge a filter (:func:`_late_steps`)."""
-    return metrics[_late_steps(len(metrics))]
-
-
-def _late_steps(rows: int) -> slice:
-    """From step 5 (after the prior's transient), or the second half of a shorter run."""
-    return slice(5, None) if rows > 10 else slice(rows // 2, None)
 
 
 def _near_error(result) -> float | None:
@@ -358,7 +345,7 @@ def _near_error(result) -> float | None:
     sensing = result.scenario.model.sensing_range
     if sensing is None:
         return None
-    late = _late_steps(len(result.metrics))
+    late = late_steps(len(result.metrics))
     robots, targets = result.true_robots[late], result.true_targets[late]
     arrays = result.team.arrays or {}
     if "beliefs_targets" in arrays:
@@ -370,14 +357,6 @@ def _near_error(result) -> float | None:
     near = np.linalg.norm(robots[:, :, None] - targets[:, None], axis=-1) <= sensing
     errors = np.sum((estimates - targets[:, None]) ** 2, axis=-1)
     return float(np.mean(errors[near & np.isfinite(errors)]))
-
-
-def _accuracy(result) -> dict:
-    late = _late(result.metrics)
-    keys = ("sq_err_robots", "sq_err_targets", "trace_robots", "trace_targets")
-    out = {k: float(np.mean([m[k] for m in late])) for k in keys}
-    out.update({k: float(np.mean([m[k] for m in late])) for k in ("nees_robots", "nees_targets")})
-    return out
 
 
 SECTIONS = (

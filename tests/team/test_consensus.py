@@ -1,150 +1,18 @@
-"""Team mode at scale (reference 7.4): colour-parallel planning against Algorithm 1 in the
-colour order, consensus on information (no reading counted twice, consistent beliefs),
-and the built-in team-n20m20-range run end to end."""
+"""Consensus on information (reference 7.4): no reading counted twice, within reach every
+reading once, consistent beliefs against the centralized filter and the reach bound, the
+horizon's marginals, and the safety rules under consensus; team-n20m20-range end to end."""
 
 import dataclasses
 
 import numpy as np
 import pytest
-from problems import RANGE_LIMITED, random_problem, random_spd, spread
+from problems import n20, random_spd
 
-from safetrack.config import Scenario, WeightsConfig, load_scenario
-from safetrack.estimation import planning_model
+from safetrack.config import Scenario, load_scenario
 from safetrack.estimation.belief import Belief
 from safetrack.models import SystemModel
-from safetrack.planning import PlanningProblem
-from safetrack.planning.candidates import closed_loop_inputs
-from safetrack.planning.greedy import (
-    GreedyPlanner,
-    colour_order,
-    colour_parallel,
-    interaction_colours,
-    interaction_distance,
-)
 from safetrack.team import consensus
 from safetrack.team.launch import run_team
-
-
-def target_only(problem):
-    planner = problem.planner.model_copy(update={"weights": WeightsConfig(robots=0.0)})
-    return PlanningProblem(problem.belief, problem.model, planner, problem.candidates)
-
-
-def test_colours_are_proper_and_bounded_by_the_density_not_the_team_size():
-    """Greedy colouring uses at most (largest number of interacting robots) + 1 colours,
-    which at a fixed density does not grow with N (measured: 14 colours at N = 160 and at
-    N = 640 for team-n20m20-range's density)."""
-    rng = np.random.default_rng(0)
-    for n in (10, 40, 160, 640):
-        positions = rng.uniform(0, np.sqrt(180.0 * n), (n, 2))  # team-n20m20-range density
-        colours = interaction_colours(positions, 28.0)
-        gap = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
-        same = (colours[:, None] == colours[None]) & ~np.eye(n, dtype=bool)
-        assert np.all(gap[same] > 28.0)  # no two interacting robots share a colour
-        most_interacting = int(((gap <= 28.0).sum(axis=1) - 1).max())
-        assert colours.max() + 1 <= most_interacting + 1
-    assert colours.max() + 1 < 30 < n / 20
-    assert interaction_colours(positions[:5], None).tolist() == [0, 1, 2, 3, 4]
-
-
-@pytest.mark.parametrize("name", ["default", "constant_velocity", "bearing_only_targets"])
-def test_parallel_is_algorithm_1_in_colour_order_on_the_target_part(name):
-    """Robots of one colour share no target, so on f's target part colour-parallel greedy
-    is exactly Algorithm 1 run centrally in the colour order: controls equal, f to 1e-12.
-    (The robot part couples every robot through tr of a dense inverse; how often that
-    changes a choice is measured by `safetrack bench --sections team-scale`.)"""
-    config = random_problem(np.random.default_rng(0), 1, 1).planner
-    planner = GreedyPlanner(config)
-    for seed in range(12):
-        rng = np.random.default_rng(seed)
-        problem = spread(random_problem(rng, 14, 10, model=RANGE_LIMITED[name]), rng, 24.0)
-        distance = interaction_distance(4.0, problem.candidates)
-        assert distance == pytest.approx(2 * (4.0 + 1.5))
-        colours = interaction_colours(problem.belief.robot_mean, distance)
-        order = colour_order(colours)
-        targets = target_only(problem)
-        chosen, got_colours = colour_parallel(planner, targets)
-        expected, values = planner.rounds(targets, order=order)
-        np.testing.assert_array_equal(got_colours, colours)
-        np.testing.assert_array_equal(chosen, expected)
-        objective = targets.objective()
-        f = objective.evaluate((problem.belief.robot_mean + problem.candidates[chosen])[None])
-        assert f.total[0] == pytest.approx(values.total[0], rel=1e-12)
-    assert colours.max() + 1 < 14
-
-
-def n20(steps, **team) -> Scenario:
-    data = load_scenario("team-n20m20-range", steps=steps).model_dump(mode="json")
-    data["team"].update(team)
-    return Scenario.model_validate(data)
-
-
-def planned_problem(result, t) -> PlanningProblem:
-    """The problem every robot planned step t on (flood: all beliefs are the same)."""
-    s = result.scenario
-    belief = (
-        result.posterior0
-        if t == 1
-        else Belief(  # row 0 holds the prior
-            result.est_robots[t - 1],
-            result.robot_cov[t - 1],
-            result.est_targets[t - 1],
-            result.target_cov[t - 1],
-        )
-    )
-    model = planning_model(SystemModel.from_config(s.model, s.dt), result.gps_used[t - 1])
-    return PlanningProblem(
-        belief, model, s.planner, closed_loop_inputs(s.planner.candidates, s.robots.u_max)
-    )
-
-
-@pytest.mark.parametrize("robot_weight", [0.0, 1.0])
-def test_distributed_parallel_planning_equals_its_reference(robot_weight):
-    """The robots, each deciding in its colour's sub-round with the choices it received
-    over the radio, choose what colour_parallel computes in one place; with the targets
-    alone that is Algorithm 1 in the colour order. Fewer planning sub-rounds than
-    sequential planning needs."""
-    scenario = n20(4, estimation="flood", planning="parallel")
-    planner = scenario.planner.model_copy(update={"weights": WeightsConfig(robots=robot_weight)})
-    scenario = scenario.model_copy(update={"planner": planner})
-    result = run_team(scenario)
-    greedy = GreedyPlanner(scenario.planner)
-    for t in range(1, scenario.steps + 1):
-        assert result.network[t]["belief_spread_robots"] == 0.0  # the premise: flood
-        problem = planned_problem(result, t)
-        chosen, colours = colour_parallel(greedy, problem)
-        np.testing.assert_array_equal(result.u_des[t - 1], problem.candidates[chosen])
-        if robot_weight == 0.0:
-            expected, _ = greedy.rounds(problem, order=colour_order(colours))
-            np.testing.assert_array_equal(chosen, expected)
-        assert result.network[t]["colours"] == colours.max() + 1 < 20
-    sequential = run_team(n20(4, estimation="flood", planning="sequential"))
-    assert sum(r["plan_sub_rounds"] for r in result.network) < sum(
-        r["plan_sub_rounds"] for r in sequential.network
-    )
-
-
-def test_parallel_without_a_sensing_range_plans_sequentially(tmp_path, capsys):
-    from safetrack.cli import main
-
-    result = run_team(load_scenario("paper-n4m5", steps=6))
-    data = load_scenario("paper-n4m5", steps=6).model_dump(mode="json")
-    data["team"]["planning"] = "parallel"
-    path = tmp_path / "s.json"
-    path.write_text(__import__("json").dumps(data))
-    out = tmp_path / "out"
-    assert main(["team", str(path), "--out", str(out), "--no-animation"]) == 0
-    captured = capsys.readouterr()
-    assert "parallel needs a finite model.sensing_range" in captured.err
-    assert "sequential" in captured.out
-    summary = __import__("json").loads((out / "summary.json").read_text())
-    assert summary["team"]["planning"] == "sequential"
-    parallel = run_team(Scenario.model_validate(data))
-    np.testing.assert_array_equal(parallel.u, result.u)  # replicated = sequential greedy
-
-
-# -- consensus ---------------------------------------------------------------------------
-
 
 NOVEL = ("novel_robots", "novel_robots_vector", "novel_targets", "novel_targets_vector")
 
@@ -383,10 +251,9 @@ def test_filtering_last_step_again_adds_one_hop_of_its_readings_each_counted_onc
 def test_packed_consensus_on_the_paper_settings_is_about_the_centralized_filter():
     """paper-n4m5 and paper-n6m5 with the paper's radio range, L = 3, seeds 0-1,
     observer_uncertainty on both sides: target errors and traces within 1.3x of the
-    centralized filter's (measured over seeds 0-3: 1.11-1.15x and 1.05-1.16x; averaged
-    instead of packed: 1.23-1.25x and 1.53-1.89x), robots' within 1.1x, and target NEES
-    within 0.3 of the centralized filter's own."""
-    from safetrack.experiments.bench_scale import _accuracy, _with_team
+    centralized filter's, robots' within 1.1x, and target NEES within 0.3 of the
+    centralized filter's own."""
+    from safetrack.experiments.accuracy import accuracy, with_team
     from safetrack.sim.loop import run_scenario
 
     for name in ("paper-n4m5", "paper-n6m5"):
@@ -394,12 +261,12 @@ def test_packed_consensus_on_the_paper_settings_is_about_the_centralized_filter(
         for seed in range(2):
             scenario = load_scenario(name).model_copy(update={"seed": seed})
             model = scenario.model.model_copy(update={"observer_uncertainty": True})
-            scenario = _with_team(scenario.model_copy(update={"model": model}), planning="parallel")
-            central = _accuracy(run_scenario(scenario))
-            team = _with_team(
+            scenario = with_team(scenario.model_copy(update={"model": model}), planning="parallel")
+            central = accuracy(run_scenario(scenario))
+            team = with_team(
                 scenario, estimation="consensus", consensus_rounds=3, consensus_novel="packed"
             )
-            result = _accuracy(run_team(team))
+            result = accuracy(run_team(team))
             ratios.append({k: result[k] / central[k] for k in central if not k.startswith("nees")})
             nees.append(result["nees_targets"] - central["nees_targets"])
         mean = {k: np.mean([r[k] for r in ratios]) for k in ratios[0]}
@@ -414,7 +281,7 @@ def test_bounded_observer_correlation_makes_consensus_on_paper_n6m5_consistent()
     dimension above 1.5); bounded (each robot counting the robots that may read its
     targets, ``likely_readers``) both are consistent, consensus within 1.3x of the
     centralized filter's errors and traces."""
-    from safetrack.experiments.bench_scale import _accuracy, _with_team
+    from safetrack.experiments.accuracy import accuracy, with_team
     from safetrack.sim.loop import run_scenario
 
     nees = {}
@@ -424,9 +291,9 @@ def test_bounded_observer_correlation_makes_consensus_on_paper_n6m5_consistent()
             scenario = load_scenario("paper-n6m5").model_copy(update={"seed": seed})
             update = {"observer_uncertainty": True, "observer_correlation": correlation}
             model = scenario.model.model_copy(update=update)
-            scenario = _with_team(scenario.model_copy(update={"model": model}), planning="parallel")
-            central = _accuracy(run_scenario(scenario))
-            team = _accuracy(run_team(_with_team(scenario, estimation="consensus")))
+            scenario = with_team(scenario.model_copy(update={"model": model}), planning="parallel")
+            central = accuracy(run_scenario(scenario))
+            team = accuracy(run_team(with_team(scenario, estimation="consensus")))
             rows.append((central, team))
         nees[correlation] = [np.mean([row[k]["nees_targets"] for row in rows]) for k in (0, 1)]
         if correlation == "bounded":
@@ -440,23 +307,21 @@ def test_bounded_observer_correlation_makes_consensus_on_paper_n6m5_consistent()
 def test_filtering_past_steps_again_brings_one_round_a_step_to_the_reach_bound():
     """paper-n4m5 (the robots spread into a chain of three hops), observer noise, L = 1:
     with ``team.consensus_lag`` 1 the robots' and targets' traces are within 4 % of the
-    reach bound's (against the filter on every reading on the same run: measured 1.08x
-    and 1.78x against 1.06x and 1.76x), where without it they are 8 % and more above it
-    (1.18x and 1.96x): every reading reaches one hop farther before priors are
-    intersected."""
-    from safetrack.experiments.bench_scale import _late_steps, _run_row, _with_team
+    reach bound's, where without it they are 8 % and more above it: every reading reaches
+    one hop farther before priors are intersected."""
+    from safetrack.experiments.accuracy import accuracy, late_steps, with_team
     from safetrack.experiments.reach import reach_bound
 
     scenario = load_scenario("paper-n4m5")
     model = scenario.model.model_copy(update={"observer_uncertainty": True})
-    scenario = _with_team(
+    scenario = with_team(
         scenario.model_copy(update={"model": model}), planning="parallel", estimation="consensus"
     )
     above = {}
     for lag in (0, 1):
-        result = run_team(_with_team(scenario, consensus_rounds=1, consensus_lag=lag))
-        row = _run_row("team_consensus", result, {})
-        bound = reach_bound(result, 1, _late_steps(len(result.metrics)))
+        result = run_team(with_team(scenario, consensus_rounds=1, consensus_lag=lag))
+        row = accuracy(result)
+        bound = reach_bound(result, 1, late_steps(len(result.metrics)))
         above[lag] = [
             row[key] / (bound[key] / bound[key + "_ratio"]) / bound[key + "_ratio"]
             for key in ("trace_robots", "trace_targets")
@@ -713,11 +578,10 @@ def test_one_round_on_a_complete_radio_graph_is_about_as_good_as_the_centralized
     """paper-n4m5 with every robot in radio range (40 m) and observer_uncertainty on both
     sides, L = 1, seeds 0-3: each robot hears every robot's novel information once per
     step, and the fused beliefs are nearly the centralized filter's (mean target error
-    ratio within 1.25, robot error and trace ratios within 1.1; measured 1.13, 1.04 and
-    0.98). With the paper's 10 m radio range the same L = 1 gives 1.72x target errors and
-    2.24x target traces: what limits small L is the hops."""
+    ratio within 1.25, robot error and trace ratios within 1.1): what limits small L on
+    the paper's 10 m radio range is the hops."""
     from safetrack.config import load_scenario
-    from safetrack.experiments.bench_scale import _accuracy, _with_team
+    from safetrack.experiments.accuracy import accuracy, with_team
     from safetrack.sim.loop import run_scenario
 
     ratios = []
@@ -729,10 +593,10 @@ def test_one_round_on_a_complete_radio_graph_is_about_as_good_as_the_centralized
                 "safety": scenario.safety.model_copy(update={"comm_range": 40.0}),
             }
         )
-        scenario = _with_team(scenario, planning="parallel")
-        central = _accuracy(run_scenario(scenario))
-        team = _with_team(scenario, estimation="consensus", consensus_rounds=1)
-        result = _accuracy(run_team(team))
+        scenario = with_team(scenario, planning="parallel")
+        central = accuracy(run_scenario(scenario))
+        team = with_team(scenario, estimation="consensus", consensus_rounds=1)
+        result = accuracy(run_team(team))
         ratios.append({k: result[k] / central[k] for k in central if not k.startswith("nees")})
     mean = {k: np.mean([r[k] for r in ratios]) for k in ratios[0]}
     assert mean["sq_err_targets"] < 1.25 and mean["trace_targets"] < 1.25
