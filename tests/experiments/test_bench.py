@@ -11,7 +11,7 @@ import numpy as np
 
 from safetrack.cli import main
 from safetrack.experiments.bench import SECTIONS
-from safetrack.experiments.bench_scale import CONSENSUS_VARIANTS
+from safetrack.experiments.bench_scale import QUICK_VARIANTS
 
 
 def quick(name: str) -> tuple[list[dict], str]:
@@ -152,10 +152,9 @@ def test_team_consensus():
     for row in rows:
         assert row["min_lambda2_true"] > 0 and row["bytes_per_robot"] > 0
         assert np.isfinite(row["nees_robots"]) and np.isfinite(row["nees_targets"])
-    assert {r["scenario"] for r in rows} == {
-        "team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5"
-    }  # fmt: skip
-    assert {r["variant"] for r in rows} == {v[0] for v in CONSENSUS_VARIANTS}
+    # (quick: the ranged team and one paper setting; the full section runs all four)
+    assert {r["scenario"] for r in rows} == {"team-n20m20-range", "paper-n4m5"}
+    assert {r["variant"] for r in rows} == {v[0] for v in QUICK_VARIANTS}
     for row in rows:  # the error of the targets in range needs a range
         ranged = row["scenario"] == "team-n20m20-range"
         assert (row["sq_err_near"] is not None) == ranged

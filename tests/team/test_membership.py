@@ -84,7 +84,7 @@ def test_after_a_second_loss_every_survivor_holds_exactly_the_survivors(team):
         (1, 2, "killed"),
         (3, 4, "killed"),
     ]
-    assert result.team["ended"] is None and len(result.metrics) == 7
+    assert result.team.ended is None and len(result.metrics) == 7
     alive = result.team["arrays"]["alive"]  # (T+1, N), trajectory.npz's
     assert not alive[4:, [1, 3]].any() and alive[4:, [0, 2, 4]].all() and alive[:2].all()
     assert_safe_on_the_truth(s, result)

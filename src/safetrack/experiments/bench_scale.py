@@ -277,7 +277,21 @@ CONSENSUS_VARIANTS = (
 )
 
 
-def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[dict]:
+CONSENSUS_SCENARIOS = ("team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5")
+# `--quick`: one variant of each kind of filter and of each consensus option's path.
+QUICK_VARIANTS = tuple(
+    v
+    for v in CONSENSUS_VARIANTS
+    if v[0] in ("paper filter", "+obs., bounded, lag 1", "+obs., 2nd pass", "+obs., averaged")
+)
+
+
+def bench_team_consensus(
+    rounds=(1, 3, 10),
+    steps: int | None = None,
+    scenarios=CONSENSUS_SCENARIOS,
+    variants=CONSENSUS_VARIANTS,
+) -> list[dict]:
     """Consensus on information against the centralized run and flood, on
     team-n20m20-range (whole-team beliefs) and the paper settings (sensing range unlimited:
     sequential planning), for L rounds, in the variants of ``CONSENSUS_VARIANTS``: the
@@ -301,9 +315,9 @@ def bench_team_consensus(rounds=(1, 3, 10), steps: int | None = None) -> list[di
     from safetrack.team.launch import run_team
 
     rows = []
-    for name in ("team-n20m20-range", "paper-n4m5", "paper-n5m5", "paper-n6m5"):
+    for name in scenarios:
         references: dict[tuple, tuple] = {}
-        for label, filter_, variant in CONSENSUS_VARIANTS:
+        for label, filter_, variant in variants:
             scenario = load_scenario(name, steps=steps)
             model = scenario.model.model_copy(update=filter_)
             key = tuple(sorted(filter_.items()))
@@ -382,7 +396,12 @@ SECTIONS = (
     ),
     Section(
         "team-consensus",
-        lambda quick: bench_team_consensus((1,) if quick else (1, 3, 10), 6 if quick else None),
+        lambda quick: bench_team_consensus(
+            (1,) if quick else (1, 3, 10),
+            6 if quick else None,
+            ("team-n20m20-range", "paper-n4m5") if quick else CONSENSUS_SCENARIOS,
+            QUICK_VARIANTS if quick else CONSENSUS_VARIANTS,
+        ),
         each(_team_consensus_line),
         ("team_consensus",),
         about(bench_team_consensus),
