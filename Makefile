@@ -22,9 +22,10 @@ quick: $(PY)
 	$(PIP) -e '.[all,dev]'
 	$(PY) -m pytest -q -m "not slow"
 
-# Lint, format and types ([tool.mypy] in pyproject.toml names the modules checked).
+# Lint, format and types ([tool.mypy] in pyproject.toml names the modules checked); mypy
+# sees every extra, as the tests do, so that its verdict does not depend on what is installed.
 lint: $(PY)
-	$(PIP) -e . 'ruff>=0.5' 'mypy>=1.10' 'types-PyYAML>=6.0'
+	$(PIP) -e '.[all,dev]'
 	$(VENV)/bin/ruff check src tests examples
 	$(VENV)/bin/ruff format --check src tests examples
 	$(VENV)/bin/mypy
