@@ -311,32 +311,26 @@ def _greedy_line(row: dict) -> str:
 
 
 def _qp_line(row: dict) -> str:
-    lines: list[str] = []
-    lines.append(
+    return (
         f"safety QP N={row['N']:<3} median {row['median_ms']:.3f} ms "
         f"[{row['q25_ms']:.3f}-{row['q75_ms']:.3f}] ({row['status']}, {row['mode']})"
     )
-    return "\n".join(lines)
 
 
 def _step_line(row: dict) -> str:
-    lines: list[str] = []
-    lines.append(
+    return (
         f"loop step N=M={row['N']:<4} median {row['total_ms']:.2f} ms: plan "
         f"{row['plan_ms']:.2f}, safety {row['safety_ms']:.2f} "
         f"({100 * row['qp_share']:.0f} %), estimate {row['estimate_ms']:.2f}"
     )
-    return "\n".join(lines)
 
 
 def _greedy_gap_line(row: dict) -> str:
-    lines: list[str] = []
-    lines.append(
+    return (
         f"greedy/exhaustive over {row['problems']} problems (N<=3, 9 candidates): "
         f"mean {row['mean_ratio']:.5f}, worst {row['worst_ratio']:.5f}, "
         f"optimal in {100 * row['optimal_fraction']:.1f} %"
     )
-    return "\n".join(lines)
 
 
 def _loop_line(row: dict) -> str:
@@ -360,26 +354,22 @@ def _loop_line(row: dict) -> str:
 
 
 def _nees_line(row: dict) -> str:
-    lines: list[str] = []
-    lines.append(
+    return (
         f"estimator {row['estimator']:9s} over {row['runs']} runs (steps >= 5): mean NEES "
         f"per dimension robots {row['mean_nees_robots']:.2f}, targets "
         f"{row['mean_nees_targets']:.2f}; mean squared error robots "
         f"{row['mean_sq_err_robots']:.3f}, targets {row['mean_sq_err_targets']:.3f} m^2 "
         f"({row['wall_s']:.0f} s)"
     )
-    return "\n".join(lines)
 
 
 def _quadrotor_line(row: dict) -> str:
-    lines: list[str] = []
-    lines.append(
+    return (
         f"quadrotor {row['scenario']:11s} {row['integrator']:4s} "
         f"{row['workers']} process(es) {row['simulated_s']:.0f} "
         f"s simulated in {row['wall_s']:.1f} s: {row['real_time_factor']:.2f} simulated "
         f"s per wall s (physics {row['physics_hz']} Hz)"
     )
-    return "\n".join(lines)
 
 
 def _quadrotor_fidelity_line(row: dict) -> str:

@@ -102,23 +102,19 @@ def bench_cold_plan(runs: int = 5) -> list[dict]:
 
 
 def _serve_line(row: dict) -> str:
-    lines: list[str] = []
-    lines.append(
+    return (
         f"serve N={row['N']} request-reply median {row['median_ms']:.2f} ms "
         f"[{row['q25_ms']:.2f}-{row['q75_ms']:.2f}] over {row['requests']} requests "
         f"(the decision itself {row['decision_median_ms']:.2f} ms)"
     )
-    return "\n".join(lines)
 
 
 def _cold_plan_line(row: dict) -> str:
-    lines: list[str] = []
-    lines.append(
+    return (
         f"cold `safetrack plan` N={row['N']}: median wall time of a fresh process "
         f"{row['median_wall_s']:.3f} s over {row['runs']} runs (kernels' loading "
         f"{row['median_startup_ms']:.0f} ms, decision {row['median_decision_ms']:.2f} ms)"
     )
-    return "\n".join(lines)
 
 
 SECTIONS = (
